@@ -107,7 +107,8 @@ def test_nan_and_out_of_range_pedal_are_rejected_and_reported(running):
     values = diagnostics_values(diag)
     assert int(values["rejected_inputs"]) >= 4
     assert "pedal_travel" in diag.status[0].message
-    for key in ("tick_rate_achieved_hz", "overruns", "worst_step_time_us", "real_time_factor", "watchdog"):
+    for key in ("tick_rate_achieved_hz", "late_ticks", "time_jumps", "model_minus_wall_s", "model_minus_wall_worst_s",
+                "worst_step_time_us", "real_time_factor", "watchdog"):
         assert key in values
 
 

@@ -35,7 +35,7 @@ class RecordingLink:
         self.calls: list[tuple[str, dict]] = []
         self.lock = threading.Lock()
 
-    def publish_command(self, instance, values) -> None:
+    def publish_command(self, instance, values, t_recv_ns=None) -> None:
         with self.lock:
             self.calls.append((instance.namespace, dict(values)))
 
@@ -142,15 +142,33 @@ def test_out_of_range_values_are_never_forwarded(rig):
     assert "PedalTravel=0.02 m outside [0, 0.015]" in diag["instance /brake_valve (brake_valve)"].values["last_drop"]
 
 
-def test_unknown_ids_and_remote_frames_are_dropped(rig):
+def test_only_command_ids_pass_the_receive_filters_and_remote_frames_are_dropped(rig):
     config, bridge, link, clock, bus = rig
     send(bus, config, command(config), frame_id=0x7AB)
     send(bus, config, command(config), frame_id=0x180, extended=True)  # same number, 29-bit: another frame
+    send(bus, config, command(config), frame_id=0x181)  # a status ID (the bus's own traffic)
     bus.send(can.Message(arbitration_id=0x180, is_extended_id=False, is_remote_frame=True, dlc=8))
-    assert wait(lambda: bridge.counters()["drops"]["unknown_id"] == 2)
     assert wait(lambda: bridge.counters()["drops"]["not_data_frame"] == 1)
-    assert set(bridge.counters()["unknown_ids"]) == {"0x7AB", "0x00000180"}
+    time.sleep(0.05)
+    # the filters (kernel filters on SocketCAN) keep everything but the command IDs out
+    assert bridge.counters()["frames_in"] == {"0x180": 1}
+    assert bridge.counters()["drops"]["unknown_id"] == 0 and bridge.counters()["drops"]["id_conflict"] == 0
     assert link.calls == []
+
+
+def test_with_watch_status_ids_a_foreign_status_frame_is_an_id_conflict(channel):
+    config = load()
+    link = RecordingLink()
+    bridge = CanBridge(config, link, interface="virtual", channel=channel, clock=Clock(), watch_status_ids=True)
+    bridge.supervise()
+    bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        bus.send(can.Message(arbitration_id=0x181, is_extended_id=False, data=bytes(8)))
+        assert wait(lambda: bridge.counters()["drops"]["id_conflict"] == 1)
+        assert "0x181" in bridge.diagnostics()[0].values["receive_filters"]
+    finally:
+        bus.shutdown()
+        bridge.stop()
 
 
 def test_unchanged_values_reach_the_valve_once_per_command_cycle(rig):
@@ -246,7 +264,35 @@ def test_status_frames_carry_the_newest_values_with_counter_and_crc(rig, channel
     assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:])), counters
     assert values["delivery_pressure"] == pytest.approx(3.0e5, abs=12.5)
     assert values["delivery_flow"] == pytest.approx(0.01, abs=1e-5)
-    assert bridge.counters()["frames_out"]["0x181"] >= len(fresh)
+    assert bridge.counters()["pushes"]["0x181"] >= 1
+
+
+def test_direct_transmit_sends_one_frame_per_update_with_the_next_counter(channel):
+    """A valve's real-time thread on a bus without a broadcast manager sends each status frame itself."""
+    config = load().select([BRAKE])
+    bridge = CanBridge(config, RecordingLink(), interface="virtual", channel=channel, transmit="direct")
+    bridge.supervise()
+    bus = can.Bus(interface="virtual", channel=channel)
+    seen: list[can.Message] = []
+    notifier = can.Notifier(bus, [seen.append])
+    try:
+        for k in range(20):
+            bridge.update_outputs(BRAKE, {"delivery_pressure": 2.0e5 + 1000.0 * k, "delivery_flow": 0.0})
+        assert wait(lambda: len(seen) == 20)
+        time.sleep(0.05)
+        assert len(seen) == 20, "exactly one frame per update, no cyclic task of its own"
+        dec = FrameDecoder(config.instance(BRAKE).statuses[0])
+        got = []
+        for m in seen:
+            values, reason = dec.decode(m.data)
+            assert reason is None, reason
+            got.append(values["delivery_pressure"])
+        assert got == pytest.approx([2.0e5 + 1000.0 * k for k in range(20)], abs=12.5)
+        assert bridge.counters()["frames_out"]["0x181"] == 20
+    finally:
+        notifier.stop()
+        bus.shutdown()
+        bridge.stop()
 
 
 def test_status_values_beyond_the_signal_range_saturate_and_are_counted(rig):

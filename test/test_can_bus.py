@@ -143,7 +143,7 @@ def test_sysfs_probe_reads_the_interface_flags(tmp_path):
 
 
 class Link:
-    def publish_command(self, instance, values) -> None:
+    def publish_command(self, instance, values, t_recv_ns=None) -> None:
         pass
 
 

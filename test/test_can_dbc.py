@@ -152,3 +152,31 @@ def test_a_fail_safe_must_be_a_command_signal_in_range():
     data["valves"]["brake_valve"]["fail_safe"] = {"pedal_travel": 1.0}
     with pytest.raises(MappingError, match="outside"):
         parse(data)
+
+
+def test_the_fast_frame_layout_packs_and_unpacks_exactly_as_cantools():
+    """Every shipped frame, random values (and values half-way between two raw steps: the rounding)."""
+    import random
+
+    from valve_emulators.can.frames import _Layout
+
+    rng = random.Random(7)
+    for inst in load().instances:
+        for frame in [inst.command, *inst.statuses]:
+            layout = _Layout(frame.message)
+            assert layout.fast, frame.name
+            for _ in range(500):
+                physical = {}
+                for spec in frame.signals:
+                    if rng.random() < 0.3:
+                        physical[spec.name] = spec.offset + spec.scale * (rng.randint(spec.raw_min, spec.raw_max) + 0.5)
+                    else:
+                        physical[spec.name] = rng.uniform(spec.minimum, spec.maximum)
+                raw = {s.name: rng.randint(0, 1) for s in frame.message.signals if s.name in ("Fault", "Stale")}
+                raw[frame.profile.counter_signal] = rng.randint(0, 15)
+                raw[frame.profile.crc_signal] = rng.randint(0, 255)
+                data = layout.encode(physical, raw)
+                assert data == bytes(frame.message.encode({**physical, **raw}, scaling=True, strict=False,
+                                                          padding=False)), (frame.name, physical)
+                assert layout.decode_raw(data) == dict(frame.message.decode(data, decode_choices=False,
+                                                                            scaling=False))

@@ -19,8 +19,7 @@ rclpy = pytest.importorskip("rclpy")
 import can  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from rosutil import NodeProcess, Probe  # noqa: E402
-from sensor_msgs.msg import FluidPressure  # noqa: E402
-from std_msgs.msg import Float64  # noqa: E402
+from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 
 from valve_emulators.can.ecu import EcuEmulator  # noqa: E402
 from valve_emulators.can.mapping import load  # noqa: E402
@@ -56,7 +55,7 @@ def rig(tmp_path_factory):
     ecu = EcuEmulator(bus, config)
     probe = Probe("can_node_probe")
     probe.subscribe(DiagnosticArray, "/diagnostics")
-    probe.subscribe(Float64, f"{NS}/pedal_travel")
+    probe.subscribe(JointState, f"{NS}/commands")
     probe.subscribe(FluidPressure, f"{NS}/delivery_pressure")
     ecu.start()
     try:
@@ -79,8 +78,9 @@ def test_a_pedal_command_over_can_reaches_the_valve_and_its_pressure_comes_back(
     assert ecu.wait_status(NS, lambda r: r.values["delivery_pressure"] > 101325.0 + 15.0 * 6894.76, 15.0), \
         ecu.latest(NS)
     # (the probe may match the bridge's publisher later than the valve node did)
-    probe.wait_for(lambda: bool(probe.since(f"{NS}/pedal_travel", t0)), 10.0)
-    forwarded = [m.data for m in probe.since(f"{NS}/pedal_travel", t0)]
+    probe.wait_for(lambda: bool(probe.since(f"{NS}/commands", t0)), 10.0)
+    forwarded = [dict(zip(m.name, m.position))["pedal_travel"] for m in probe.since(f"{NS}/commands", t0)
+                 if "pedal_travel" in m.name]
     assert forwarded and abs(forwarded[-1] - 0.00508) < 1e-6
     # ... and the status frame carries what the node publishes, to the DBC's 25 Pa resolution
 
@@ -99,9 +99,10 @@ def test_diagnostics_report_frames_per_id_drops_bus_state_and_latency(rig):
     assert probe.wait_for(lambda: bridge_status(probe, t0, "(brake_valve)") is not None, 5.0)
     level, message, bus = bridge_status(probe, t0, "bus virtual " + node.bridge.channel)
     assert bus["bus_state"] == "active" and bus["interface"] == "virtual"
-    assert int(bus["frames_in.0x180"]) > 0 and int(bus["frames_out.0x181"]) > 0
-    assert int(bus["dropped.unknown_id"]) >= 1 and "unknown_id.0x6FF" in bus
-    for key in ("command_latency_p50_us", "command_latency_p99_us", "status_latency_p50_us", "status_latency_p99_us"):
+    assert int(bus["frames_in.0x180"]) > 0 and int(bus["status_updates.0x181"]) > 0
+    # the receive filters keep every other ID out before the bridge's thread wakes
+    assert bus["receive_filters"] == "0x180" and int(bus["dropped.unknown_id"]) == 0
+    for key in ("command_latency_p50_us", "command_latency_p99_us"):
         assert float(bus[key]) >= 0.0
     level, message, inst = bridge_status(probe, t0, "(brake_valve)")
     assert level == DiagnosticStatus.OK and inst["command_timeout"] == "ok" and inst["outputs"] == "ok"
@@ -116,7 +117,8 @@ def test_silence_publishes_the_fail_safe_and_recovers(rig):
     ecu.stop()
     try:
         assert ecu.wait_status(NS, lambda r: r.fault, 5.0)
-        assert probe.wait_for(lambda: any(m.data == 0.0 for m in probe.since(f"{NS}/pedal_travel", t_stop)), 5.0)
+        assert probe.wait_for(lambda: any(dict(zip(m.name, m.position)).get("pedal_travel") == 0.0
+                                          for m in probe.since(f"{NS}/commands", t_stop)), 5.0)
         assert probe.wait_for(lambda: (bridge_status(probe, t_stop + 0.5, "(brake_valve)") or (None,))[0]
                               == DiagnosticStatus.ERROR, 5.0)
     finally:

@@ -17,6 +17,9 @@ class _BrokenPublisher:
     def publish(self, msg) -> None:
         raise RuntimeError("middleware refused the sample")
 
+    def get_subscription_count(self) -> int:
+        return 1  # someone listens: the node publishes to it
+
 
 class _Capture:
     def __init__(self) -> None:
@@ -36,10 +39,23 @@ def node():
     rclpy.shutdown(context=context)
 
 
+def test_nothing_is_published_while_nobody_subscribes(node):
+    """An idle node with nobody listening costs its model only: no samples reach the publish thread."""
+    time.sleep(0.5)
+    assert not any(node._pubs.live) and node.runtime.on_publish is None
+    node._pubs.pubs[0] = _BrokenPublisher()  # a subscriber appears (its matched event refreshes)
+    node._pubs.refresh()
+    deadline = time.monotonic() + 10.0
+    while node.publish_errors == 0 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert node.publish_errors > 0 and node.runtime.on_publish is not None
+
+
 def test_a_publish_error_is_counted_reported_and_the_thread_lives_on(node):
     assert node._pub_thread.is_alive()
-    pub, msg_type = node._output_pubs[0]
-    node._output_pubs[0] = (_BrokenPublisher(), msg_type)
+    pub = node._pubs.pubs[0]
+    node._pubs.pubs[0] = _BrokenPublisher()
+    node._pubs.refresh()  # (the matched event of a real subscriber does this)
     deadline = time.monotonic() + 30.0
     while node.publish_errors < 3 and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -54,7 +70,8 @@ def test_a_publish_error_is_counted_reported_and_the_thread_lives_on(node):
     assert int(values["publish_errors"]) >= 3 and "middleware refused" in values["last_publish_error"]
     assert "failed to publish" in status.message
     # a working publisher again: the count stops growing
-    node._output_pubs[0] = (pub, msg_type)
+    node._pubs.pubs[0] = pub
+    node._pubs.refresh()
     time.sleep(0.2)
     n = node.publish_errors
     time.sleep(0.5)

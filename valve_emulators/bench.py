@@ -86,17 +86,21 @@ def _node_loop(model: ValveModel, rate: float, u: np.ndarray, n: int) -> tuple[n
     inbox = rt.Inbox()
     clock = np.zeros(rt.CK_SIZE, dtype=np.int64)
     clock[rt.CK_PERIOD] = int(round(1e9 / rate))
-    clock[rt.CK_ORIGIN] = clock[rt.CK_WALL_PREV] = time.monotonic_ns() - 10**12  # every deadline has passed
+    clock[rt.CK_ORIGIN] = time.monotonic_ns() - 10**12  # every deadline has passed: no sleeping
+    clock[rt.CK_MAX_LATE] = 2**62  # ... and no time jumps: one tick per call
     ts = np.zeros(2, dtype=np.int64)
-    step = np.zeros(1, dtype=np.int64)
+    hist = rt.new_hist()
     step_ns = np.empty(n, dtype=np.int64)
     y = np.empty(n)
+    t_base = st.time
     for k in range(n):
         for i, value in enumerate(u[k]):
             if value != st.u[i]:
                 inbox.put(i, float(value), 0)  # received long ago: applied at the tick start
-        st.realtime_chunk(clock, 1, inbox, step, ts)
-        step_ns[k] = step[0]
+        clock[rt.CK_K_END] = clock[rt.CK_K] + 1
+        clock[rt.CK_STEP_SUM] = 0
+        st.realtime_chunk(clock, t_base, inbox, hist, ts)
+        step_ns[k] = clock[rt.CK_STEP_SUM]
         y[k] = st.outputs()[0]
     return step_ns, y
 

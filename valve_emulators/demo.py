@@ -372,26 +372,32 @@ def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir:
     return recs
 
 
+@dataclass
+class CanRun:
+    """What a demo over CAN recorded: per instance, the frames the ECU sent and received."""
+
+    recorders: list[_Recorder]
+    description: str
+    sent: dict[str, list[tuple[float, bytes]]]
+    statuses: dict[str, list[tuple[float, dict[str, float]]]]
+    config: object  # the BridgeConfig of the rig's instances
+    rig: object  # the RigSpec
+
+
 def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: Path,
-                  rig_file: str = "rig_default.yaml") -> list[_Recorder]:
+                  rig_file: str = "rig_default.yaml") -> CanRun:
     """The rig of ``rig_file`` (default: ``config/rig_default.yaml``), driven over CAN.
 
-    Its valve nodes run as supervised processes (:class:`~.rig.supervisor.Supervisor`,
-    as ``valve-emulators up`` runs them), every instance of a valve in
-    ``scripts`` driven by that valve's script from an ECU emulator in this
-    process. The bus: SocketCAN ``vcan0`` when it exists (the rig's
-    ``can_bridge_node`` process; ``candump vcan0`` shows the traffic);
-    otherwise python-can's ``virtual`` bus, which joins buses of one process
-    only, so the bridge node then runs in a thread of this process. The
-    recorded outputs are what the status frames carry (DBC scaling and all).
+    Every instance of a valve in ``scripts`` is driven by that valve's script
+    from an ECU emulator in this process; the rig runs as
+    :class:`~.rig.session.RigSession` runs it (with SocketCAN: node processes,
+    each its own CAN endpoint; on python-can's virtual bus: the nodes in this
+    process). The recorded outputs are what the status frames carry (DBC
+    scaling and all); every frame sent and received is kept for ``--check``.
     """
-    import can
-
-    from .can.ecu import EcuEmulator, choose_bus
-    from .can.mapping import load as load_mapping
+    from .can.ecu import EcuEmulator
     from .rig.config import load_rig
-    from .rig.status import DiagnosticsMonitor
-    from .rig.supervisor import Supervisor
+    from .rig.session import RigSession
 
     rig = load_rig(rig_file)
     by_valve = {s.valve: s for s in scripts}
@@ -400,35 +406,17 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
     if missing:
         raise RuntimeError(f"{rig_file}: the rig has no {', '.join(missing)}")
     if not rig.can_bridge.enabled:
-        raise RuntimeError(f"{rig_file}: the rig has no can_bridge")
-    namespaces = [inst.namespace for inst in rig.valves]
-    config = load_mapping(rig.can_bridge.mapping).select(namespaces)
-    interface, channel, why = choose_bus(rig.can_bridge.channel)
-    if rig.can_bridge.interface not in ("auto", interface):
-        interface, channel, why = rig.can_bridge.interface, rig.can_bridge.channel, f"{rig_file}: " \
-            f"{rig.can_bridge.interface} {rig.can_bridge.channel}"
-    print(f"CAN: {why}", flush=True)
+        raise RuntimeError(f"{rig_file}: the rig has no CAN bus")
+    session = RigSession(rig, log_dir)
+    print(f"CAN: {session.description}", flush=True)
     print(f"rig {rig_file}: " + ", ".join(f"{inst.namespace} ({inst.valve})" for inst in rig.valves), flush=True)
-    in_process_bridge = interface == "virtual"
-    rig.can_bridge.interface, rig.can_bridge.channel = interface, channel
-    rig.can_bridge.extra = {**rig.can_bridge.extra, "namespaces": namespaces}
-    rig.can_bridge.enabled = not in_process_bridge
-    sup = Supervisor(rig, log_dir)
-    bridge_thread = None
-    monitor = None
-    bus = None
-    ecu = None
+    bus = ecu = None
+    tty = sys.stdout.isatty()
     try:
-        sup.start()
-        monitor = DiagnosticsMonitor("valve_emulators_demo")
-        sup.on_down = monitor.announce_down
-        if in_process_bridge:
-            from .nodes.can_bridge_node import BridgeThread
-
-            bridge_thread = BridgeThread(interface=interface, channel=channel, mapping_file=str(config.path),
-                                         namespaces=namespaces)
-        bus = can.Bus(interface=interface, channel=channel)
-        ecu = EcuEmulator(bus, config)
+        session.start()
+        bus = session.open_bus()
+        ecu = EcuEmulator(bus, session.config, record=True)
+        config = session.config
         recs = []
         for inst in rig.valves:
             cfg = config.instance(inst.namespace)
@@ -437,61 +425,100 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
             recs.append(rec)
             ecu.set_values(inst.namespace, rec.script.commands(0.0))
         ecu.start()
-        print("waiting for the valve nodes (ROS discovery) and their status frames ...", flush=True)
-        ready = lambda: all(  # noqa: E731
-            (r := ecu.latest(ns)) is not None and not r.stale and not r.fault for ns in namespaces)
-        deadline = time.monotonic() + 300.0  # six nodes loading their compiled kernels on two cores
-        while not ready():
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"no live status frames within 300 s; see the logs in {log_dir}")
-            for e in sup.poll():
-                print(e, flush=True)
-            time.sleep(0.05)
+        print("waiting for live status frames from every valve ...", flush=True)
+        session.wait_live(ecu, 300.0)  # six nodes loading their compiled kernels on two cores
+        ecu.clear_records()
         t0 = time.monotonic()
+        # the ECU evaluates each script as it sends that instance's frame (at its DBC cycle)
+        ecu.drive({rec.namespace: rec.script.commands for rec in recs}, t0)
         last_status = -1.0
-        frames0 = {ns: ecu.stats[ns].status_frames for ns in namespaces}
+        frames0 = {inst.namespace: ecu.stats[inst.namespace].status_frames for inst in rig.valves}
         while (t := time.monotonic() - t0) < duration:
             parts = []
-            for e in sup.poll():
+            for e in session.poll():
                 print("\n" + e, flush=True)
             for rec in recs:
                 ns, s = rec.namespace, rec.script
-                cmds = s.commands(t)
-                ecu.set_values(ns, cmds)
+                cmds = ecu.command(ns)
                 reading = ecu.latest(ns)
                 outs = dict(reading.values) if reading is not None else {}
                 rec.add(t, ecu.command(ns), outs)
-                rate = (ecu.stats[ns].status_frames - frames0[ns]) / max(t, 1e-3)
-                flags = "".join(f for f, on in (("F", reading.fault), ("S", reading.stale)) if on) if reading else "?"
-                parts.append(f"{ns} " + _show(s, {**cmds, **outs}).split(": ", 1)[1]
-                             + f" {rate:.0f}/s{' ' + flags if flags else ''}")
-            if t - last_status > 0.2:
-                print(_status_line(t, duration, parts), end="", flush=True)
+                if t - last_status > (0.2 if tty else 5.0):
+                    rate = (ecu.stats[ns].status_frames - frames0[ns]) / max(t, 1e-3)
+                    flags = "".join(f for f, on in (("F", reading.fault), ("S", reading.stale)) if on) \
+                        if reading else "?"
+                    parts.append(f"{ns} " + _show(s, {**cmds, **outs}).split(": ", 1)[1]
+                                 + f" {rate:.0f}/s{' ' + flags if flags else ''}")
+            if parts:
+                line = _status_line(t, duration, parts)
+                print(line if tty else line.lstrip("\r"), end="" if tty else "\n", flush=True)
                 last_status = t
             time.sleep(max(0.0, tick - (time.monotonic() - t0 - t)))
         print()
-        return recs
+        with ecu._lock:
+            sent = {ns: list(v) for ns, v in ecu.sent_log.items()}
+            statuses = {ns: list(v) for ns, v in ecu.status_log.items()}
+        t0_wall = time.time() - (time.monotonic() - t0)
+        for rec in recs:  # the CSV: every status frame, with the newest command sent before it
+            rec.rows = _frame_rows(config.instance(rec.namespace), sent[rec.namespace], statuses[rec.namespace],
+                                   t0_wall)
+        return CanRun(recs, session.description, sent, statuses, config, rig)
     finally:
         if ecu is not None:
             ecu.close()
         if bus is not None:
             bus.shutdown()
-        if bridge_thread is not None:
-            bridge_thread.stop()
-        if monitor is not None:
-            monitor.close()
-        sup.stop()
+        session.stop()
+
+
+def _frame_rows(inst: object, sent: list[tuple[float, bytes]], statuses: list[tuple[float, dict[str, float]]],
+                t0_wall: float) -> list[list[float]]:
+    """One row per status frame: time since the start, the newest command sent before it, the status values."""
+    from .can.fidelity import command_values
+
+    if not sent:
+        return []
+    times, values = command_values(inst, sent)
+    outs = inst.status_topics
+    rows = []
+    for t, status in statuses:
+        i = int(np.searchsorted(times, t, side="right")) - 1
+        if i < 0 or t < t0_wall:
+            continue
+        rows.append([t - t0_wall, *values[i], *(status.get(n, math.nan) for n in outs)])
+    return rows
+
+
+def check(run: CanRun, goal: float = 0.01) -> tuple[str, bool]:
+    """The rig against ``simulate`` of its recorded commands (:mod:`.can.fidelity`); (table, all met)."""
+    from .can.fidelity import compare, format_table
+
+    rows = []
+    for inst in run.rig.valves:
+        model = create(inst.valve, variant=inst.settings.get("model"), overrides=inst.physics,
+                       params_file=inst.params)
+        rate = float(inst.settings.get("rate_hz") or model.node_defaults["rate_hz"].value)
+        ns = inst.namespace
+        rows += compare(run.config.instance(ns), model, rate, run.sent[ns], run.statuses[ns])
+    ok = all(r.rms_share <= goal for r in rows)
+    return format_table(rows, goal), ok
 
 
 def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_process: bool = False,
-        tick: float = 0.01, via: str = "can") -> list[Path]:
-    """Run the demo; returns the files written."""
+        tick: float = 0.01, via: str = "can", check_goal: float | None = None) -> list[Path]:
+    """Run the demo; returns the files written.
+
+    ``check_goal`` (over CAN only): compare the status frames with ``simulate``
+    of the recorded commands and raise :class:`CheckFailedError` (after writing
+    everything) if any signal's RMS error exceeds that share of its range.
+    """
     unknown = [v for v in valves if v not in SCRIPTS]
     if unknown:
         raise ValueError(f"no demo script for {', '.join(unknown)}; valid: {', '.join(sorted(SCRIPTS))}")
     scripts = [SCRIPTS[v] for v in valves]
     total = duration or max(s.duration for s in scripts)
-    tick = min(tick, *(1.0 / s.command_rate_hz for s in scripts))
+    if in_process or via != "can":  # over CAN the ECU samples the scripts at its frame cycles
+        tick = min(tick, *(1.0 / s.command_rate_hz for s in scripts))
     out_dir.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     for s in scripts:
@@ -504,7 +531,8 @@ def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_p
         print(f"mode: one node process per valve, {how}, ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, "
               f"discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
         if via == "can":
-            recs = _run_over_can(scripts, total, tick, out_dir)
+            can_run = _run_over_can(scripts, total, tick, out_dir)
+            recs = can_run.recorders
         else:
             recs = _run_processes(scripts, total, tick, out_dir)
     written = []
@@ -520,4 +548,24 @@ def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_p
     png = out_dir / "demo.png"
     plot(recs, png)
     written.append(png)
+    if check_goal is not None:
+        if via != "can" or in_process:
+            raise ValueError("--check compares the CAN status frames with simulate: it needs --via can")
+        table, ok = check(can_run, check_goal)
+        report = out_dir / "demo_check.md"
+        report.write_text(f"# demo --check: the rig against simulate of its recorded commands\n\n"
+                          f"{can_run.description}\n\n{table}\n")
+        written.append(report)
+        print(table)
+        if not ok:
+            raise CheckFailedError(f"the rig departs from the offline physics by more than {check_goal:.0%} of a "
+                              f"signal's range (see {report})", written)
     return written
+
+
+class CheckFailedError(RuntimeError):
+    """``demo --check`` measured a departure beyond its goal (the files are written)."""
+
+    def __init__(self, message: str, written: list[Path]) -> None:
+        super().__init__(message)
+        self.written = written

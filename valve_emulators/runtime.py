@@ -1,22 +1,37 @@
 """Real-time execution of one valve model, independent of ROS.
 
 :class:`ValveRuntime` owns a :class:`~valve_emulators.stepper.FixedRateStepper`
-and a thread that advances it on absolute CLOCK_MONOTONIC deadlines. The ticks
-themselves run in compiled code without the GIL (:mod:`valve_emulators.stepper.realtime`),
-in chunks of one publish period; Python runs between chunks only (outputs,
-watchdog, parameter changes, statistics). On this class of machine rclpy
-timers reach only 83-88 % of 1 kHz; a thread sleeping to absolute deadlines
-holds 99 %, and one that does not need the GIL to tick is not delayed by the
-node's other threads.
+and two threads:
+
+* the **real-time thread** runs the compiled loop of
+  :mod:`valve_emulators.stepper.realtime` and stays in it: ticks on a grid of
+  absolute CLOCK_MONOTONIC instants, inputs from a lock-free ring at their
+  receive instants, the watchdog, and every tick's outputs into an output
+  ring, all without the GIL. It returns to Python only to apply a staged
+  parameter or rate change, or to stop. No other thread of the process (a
+  CAN receive thread, the ROS executor, a second valve, an ECU emulator)
+  can delay a tick by holding the GIL;
+* the **output thread** wakes on the same grid at the instants its sinks are
+  due (the node's topic publisher, a CAN endpoint's status frames), takes
+  the newest tick's outputs from the ring and hands them over. If it is
+  late, only that hand-over is late; the model is not.
+
+**Model time is wall time.** Model time ``t`` stands for the wall instant
+:meth:`wall_time` ``(t)``; a tick runs once its end has passed. A thread that
+wakes late runs the ticks it missed back to back (a catch-up, counted); one
+more than ``max_catch_up_s`` behind (a stopped process, a frozen machine)
+jumps model time forward with the state held (a time jump, counted and
+reported), so its lag is back within one tick at once. Nothing is skipped
+silently and model time never falls behind the wall clock for good.
 
 Inputs arrive from any thread through :meth:`submit` with their receive time
-and are applied at that time *inside* the tick (sub-tick edges). Missed
-deadlines are counted and skipped, never burst through. Bad inputs are
-rejected and counted, a watchdog falls back to the model's fail-safe inputs,
-and a failed solver step resets the model to its rest state.
+and are applied at that instant *inside* the tick (sub-tick edges). Bad
+inputs are rejected and counted, a watchdog falls back to the model's
+fail-safe inputs, and a failed solver step resets the model to its rest state
+(inside the compiled loop; the following ticks are kept).
 
-The ROS node, the in-process demo and the tests all drive this one class;
-:meth:`step` runs one tick from Python for deterministic tests.
+The ROS node, the CAN endpoint, the in-process demo and the tests all drive
+this one class.
 """
 
 from __future__ import annotations
@@ -25,7 +40,6 @@ import ctypes
 import os
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -33,12 +47,17 @@ from typing import Any
 import numpy as np
 
 from .models.base import ValveModel
-from .stepper import FAILED, FixedRateStepper
+from .stepper import FixedRateStepper
 from .stepper import realtime as rt
 
 OK_LEVEL, WARN_LEVEL, ERROR_LEVEL = 0, 1, 2
-MAX_CHUNK_S = 0.05  # Python looks at the watchdog and staged changes at least this often
+DEFAULT_MAX_CATCH_UP_S = 0.1
+#: the output thread wakes this long after a due grid instant (the tick ending there is done by then)
+OUTPUT_DELAY_S = 100e-6
 _PR_SET_TIMERSLACK = 29
+
+#: ``callback(model_time, outputs)``: ``outputs`` belongs to the callee
+OutputSink = Callable[[float, np.ndarray], None]
 
 
 @dataclass
@@ -50,14 +69,37 @@ class Diagnostics:
     values: dict[str, str] = field(default_factory=dict)
 
 
+class _Sink:
+    def __init__(self, rate_hz: float, every: int, callback: OutputSink, name: str) -> None:
+        self.rate_hz = float(rate_hz)
+        self.every = max(1, int(every))
+        self.callback = callback
+        self.name = name
+        self.next_k = 0
+        self.errors = 0
+        self.last_error = ""
+
+
+def _timer_slack_1us() -> None:
+    """Wake-ups 1 us after the deadline instead of the default 50 us slack (this thread)."""
+    try:
+        ctypes.CDLL(None).prctl(_PR_SET_TIMERSLACK, 1000, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
 class ValveRuntime:
-    """Run ``model`` at ``rate_hz`` in real time (or tick by tick in tests).
+    """Run ``model`` at ``rate_hz`` in real time, model time locked to the wall clock.
 
     Parameters
     ----------
     on_publish:
-        Called from the real-time thread every ``rate_hz / publish_rate_hz``
-        ticks with ``(model_time, outputs)``; it must not block.
+        Called from the output thread every ``rate_hz / publish_rate_hz``
+        ticks with ``(model_time, outputs)``; it must not block. More sinks at
+        other rates: :meth:`add_sink`.
+    max_catch_up_s:
+        A thread that wakes this far behind (or further) jumps model time
+        instead of catching up: the bound on the work of one late wake.
     """
 
     def __init__(
@@ -67,45 +109,51 @@ class ValveRuntime:
         rate_hz: float,
         publish_rate_hz: float,
         input_timeout_s: float,
-        on_publish: Callable[[float, np.ndarray], None] | None = None,
+        on_publish: OutputSink | None = None,
         realtime_priority: int = 0,
+        max_catch_up_s: float = DEFAULT_MAX_CATCH_UP_S,
     ) -> None:
         self.model = model
         #: SCHED_FIFO priority of the real-time thread (0: the normal scheduler);
         #: ``scheduling`` says what the thread got
         self.realtime_priority = int(realtime_priority)
         self.scheduling = "SCHED_OTHER"
-        self.on_publish = on_publish
-        self.input_timeout_s = float(input_timeout_s)
+        self.max_catch_up_s = float(max_catch_up_s)
         self._names = model.input_names()
         self._index = {n: i for i, n in enumerate(self._names)}
-        self._watched = {self._index[n] for n in model.fail_safe if n in self._index}
         self._lock = threading.Lock()
         self.inbox = rt.Inbox()
         self._staged_model: ValveModel | None = None
         self._staged_rate: float | None = None
         self.stepper = self._new_stepper(model, rate_hz, None, model.default_inputs())
-        self.publish_rate_hz = float(publish_rate_hz)
+        self._outputs = rt.OutputRing(len(model.outputs))
+        self._sinks: list[_Sink] = []
+        self._publish_sink: _Sink | None = None
+        self._publish_rate_hz = float(publish_rate_hz)
         self._thread: threading.Thread | None = None
+        self._pump_thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._last_command_ns = time.monotonic_ns()
-        self._tripped_at_ns = 0
-        self.watchdog_tripped = False
+        self._sinks_changed = threading.Event()
+        # the grid: tick k of the stepper is the wall interval origin + [k, k+1] period
+        self._clock = rt.new_clock(self._period_ns(), time.monotonic_ns(), self._max_late_ticks())
+        self._t_base = self.stepper.time
+        self._hist = rt.new_hist()
+        self._watched = np.zeros(len(self._names), dtype=np.int64)
+        self._safe = np.zeros(len(self._names))
+        self._set_watchdog(model)
+        self.input_timeout_s = float(input_timeout_s)
+        self.on_publish = on_publish
         # statistics
-        self.ticks = 0
-        self.overruns = 0
         self.rejected: dict[str, int] = {}
         self.last_rejection = ""
         self._rejections_since_report = 0
-        self.resets = 0
-        self._last_reset_reason = ""
-        self._step_times: deque[float] = deque(maxlen=100_000)
-        self._period_start_ns = time.monotonic_ns()
-        self._period_start_ticks = 0
-        self._period_start_model = 0.0
-        self._period_overruns = 0
+        self._mark: dict[str, Any] = self._marks(time.monotonic_ns())
+        self._lag_worst_ns = 0
+        # the output thread: how late it hands a tick over (wake lateness + its own work)
+        self._handovers = 0
+        self._handover_sum = self._handover_max = 0
+        self._handover_hist = np.zeros(256, dtype=np.int64)  # bins of 50 us
         self._last_outputs = self.stepper.outputs()
-        self.origin = time.monotonic()  # wall time of model time zero
 
     # -- configuration -----------------------------------------------------------
     def _new_stepper(self, model: ValveModel, rate_hz: float, state: np.ndarray | None,
@@ -115,13 +163,76 @@ class ValveRuntime:
         stepper.warm_up()
         return stepper
 
+    def _set_watchdog(self, model: ValveModel) -> None:
+        self._watched[:] = [1 if n in model.fail_safe else 0 for n in self._names]
+        self._safe[:] = model.fail_safe_inputs(model.default_inputs())
+
+    def _period_ns(self) -> int:
+        return int(round(self.stepper.dt * 1e9))
+
+    def _max_late_ticks(self) -> int:
+        return max(1, int(self.max_catch_up_s * self.stepper.rate_hz))
+
     @property
     def rate_hz(self) -> float:
         return self.stepper.rate_hz
 
     @property
+    def input_timeout_s(self) -> float:
+        return self._input_timeout_s
+
+    @input_timeout_s.setter
+    def input_timeout_s(self, value: float) -> None:
+        self._input_timeout_s = float(value)
+        self._clock[rt.CK_WD_TIMEOUT] = int(self._input_timeout_s * 1e9) if self._watched.any() else 0
+
+    @property
+    def ticks(self) -> int:
+        """Ticks integrated since start."""
+        return int(self._clock[rt.CK_TICKS])
+
+    @property
+    def resets(self) -> int:
+        """Failed ticks (each reset the model to its rest state)."""
+        return int(self._clock[rt.CK_FAILED])
+
+    @property
+    def watchdog_tripped(self) -> bool:
+        return bool(self._clock[rt.CK_WD_TRIPPED])
+
+    @property
     def u_commanded(self) -> np.ndarray:
         return self.stepper.u.copy()
+
+    @property
+    def origin(self) -> float:
+        """The wall instant (``time.monotonic()`` s) that model time zero stands for."""
+        return self._clock[rt.CK_ORIGIN] * 1e-9 - self._t_base
+
+    def wall_time(self, model_time: float) -> float:
+        """The wall instant (``time.monotonic()`` s) that ``model_time`` stands for."""
+        return self._clock[rt.CK_ORIGIN] * 1e-9 + (model_time - self._t_base)
+
+    def model_time(self) -> float:
+        """Model time at the end of the newest tick."""
+        return self._t_base + int(self._clock[rt.CK_K]) * self.stepper.dt
+
+    def lag(self) -> float:
+        """Wall time now minus the wall instant of the newest tick's end (s; one tick or less when on time)."""
+        c = self._clock
+        return (time.monotonic_ns() - int(c[rt.CK_ORIGIN]) - int(c[rt.CK_K]) * int(c[rt.CK_PERIOD])) * 1e-9
+
+    @property
+    def on_publish(self) -> OutputSink | None:
+        return self._publish_sink.callback if self._publish_sink else None
+
+    @on_publish.setter
+    def on_publish(self, callback: OutputSink | None) -> None:
+        if self._publish_sink is not None:
+            self.remove_sink(self._publish_sink)
+            self._publish_sink = None
+        if callback is not None:
+            self._publish_sink = self.add_sink(self._publish_rate_hz, callback, "publish")
 
     @property
     def publish_rate_hz(self) -> float:
@@ -130,17 +241,44 @@ class ValveRuntime:
     @publish_rate_hz.setter
     def publish_rate_hz(self, value: float) -> None:
         self._publish_rate_hz = float(value)
-        self._publish_every = max(1, int(round(self.stepper.rate_hz / self._publish_rate_hz)))
+        if self._publish_sink is not None:
+            self._publish_sink.rate_hz = self._publish_rate_hz
+            self._publish_sink.every = self._every(self._publish_rate_hz)
+            self._sinks_changed.set()
+
+    def _every(self, rate_hz: float) -> int:
+        return max(1, int(round(self.stepper.rate_hz / float(rate_hz))))
+
+    def add_sink(self, rate_hz: float, callback: OutputSink, name: str = "sink") -> _Sink:
+        """Call ``callback(model_time, outputs)`` from the output thread at ``rate_hz``.
+
+        Calls fall on grid ticks that are multiples of ``rate_hz / rate``
+        (so two sinks of one rate are served at the same instants) and carry
+        that tick's outputs, or a newer tick's if the thread woke late. A sink
+        must not block. An exception is counted, reported, and the sink kept.
+        """
+        sink = _Sink(rate_hz, self._every(rate_hz), callback, name)
+        with self._lock:
+            self._sinks = [*self._sinks, sink]
+        self._sinks_changed.set()
+        return sink
+
+    def remove_sink(self, sink: _Sink) -> None:
+        with self._lock:
+            self._sinks = [s for s in self._sinks if s is not sink]
+        self._sinks_changed.set()
 
     def stage_model(self, model: ValveModel) -> None:
-        """Swap in a model with new parameters at the next chunk (state kept)."""
+        """Swap in a model with new parameters within a tick (state kept)."""
         with self._lock:
             self._staged_model = model
+            self._clock[rt.CK_STOP] = 1
 
     def stage_rate(self, rate_hz: float) -> None:
-        """Change the tick rate at the next chunk (state kept)."""
+        """Change the tick rate within a tick (state and time mapping kept)."""
         with self._lock:
             self._staged_rate = float(rate_hz)
+            self._clock[rt.CK_STOP] = 1
 
     def _apply_staged(self) -> bool:
         with self._lock:
@@ -150,13 +288,30 @@ class ValveRuntime:
             return False
         if staged_model is not None:
             self.model = staged_model
+            self._set_watchdog(staged_model)
         old = self.stepper
+        wall_ns = int(round(self.wall_time(old.time) * 1e9))
         same_shape = len(self.model.states) == old.state.shape[0]
         state = old.state.copy() if same_shape else None  # another variant starts at rest
         self.stepper = self._new_stepper(self.model, staged_rate or old.rate_hz, state, old.u.copy())
         self.stepper.reset(state, time=old.time)
-        self.publish_rate_hz = self._publish_rate_hz
+        self._regrid(wall_ns)
+        for sink in self._sinks:
+            sink.every = self._every(sink.rate_hz)
+            sink.next_k = 0
+        self._sinks_changed.set()
         return True
+
+    def _regrid(self, origin_ns: int) -> None:
+        """A new grid from ``origin_ns`` = the wall instant of the current model time (mapping kept)."""
+        c = self._clock
+        c[rt.CK_ORIGIN] = origin_ns
+        c[rt.CK_PERIOD] = self._period_ns()
+        c[rt.CK_MAX_LATE] = self._max_late_ticks()
+        c[rt.CK_K] = 0
+        self._t_base = self.stepper.time
+        self.stepper.reset(self.stepper.state, time=self.stepper.time)
+        self.input_timeout_s = self._input_timeout_s
 
     # -- inputs ------------------------------------------------------------------------
     def submit(self, name: str, value: float, t_recv: float | None = None) -> str | None:
@@ -164,6 +319,10 @@ class ValveRuntime:
 
         Returns the reason it was rejected, or None.
         """
+        return self.submit_ns(name, value, None if t_recv is None else int(t_recv * 1e9))
+
+    def submit_ns(self, name: str, value: float, t_recv_ns: int | None = None) -> str | None:
+        """:meth:`submit` with the receive time in ``time.monotonic_ns()`` ns."""
         reason = self.model.check_input(name, float(value))
         if reason is not None:
             with self._lock:
@@ -171,74 +330,13 @@ class ValveRuntime:
                 self.last_rejection = reason
                 self._rejections_since_report += 1
             return reason
-        t_ns = time.monotonic_ns() if t_recv is None else int(t_recv * 1e9)
-        idx = self._index[name]
-        if not self.inbox.put(idx, float(value), t_ns):
+        if not self.inbox.put(self._index[name], float(value), t_recv_ns):
             return "input queue full"
-        if idx in self._watched:
-            self._last_command_ns = max(self._last_command_ns, t_ns)
         return None
 
-    def _watchdog(self, now_ns: int) -> None:
-        """Trip to the fail-safe inputs after ``input_timeout_s`` without a command."""
-        if not self._watched:
-            return
-        if self.watchdog_tripped and self._last_command_ns > self._tripped_at_ns:
-            self.watchdog_tripped = False  # commands resumed (already applied from the inbox)
-        if not self.watchdog_tripped and now_ns - self._last_command_ns > self.input_timeout_s * 1e9:
-            self.watchdog_tripped = True
-            self._tripped_at_ns = now_ns
-            safe = self.model.fail_safe_inputs(self.stepper.u)
-            for idx in self._watched:
-                self.inbox.put(idx, float(safe[idx]), now_ns)
-
-    # -- ticking from Python (tests) ------------------------------------------------------
-    def step(self, wall_start: float, wall_end: float) -> int:
-        """Advance one tick covering wall time ``(wall_start, wall_end]`` (monotonic s).
-
-        Queued inputs received by ``wall_end`` are placed inside the tick at the
-        same fraction of it as their receive time within the wall interval,
-        exactly as the compiled loop places them.
-        """
-        self._apply_staged()
-        self._watchdog(int(wall_end * 1e9))
-        st = self.stepper
-        t0, dt = st.time, st.dt
-        span = max(wall_end - wall_start, 1e-12)
-        events: list[tuple[float, np.ndarray]] = []
-        u = st.u.copy()
-        ib = self.inbox
-        while ib.pending():
-            slot = int(ib.counters[1]) % len(ib.time_ns)
-            t_recv = ib.time_ns[slot] * 1e-9
-            if t_recv > wall_end:
-                break
-            u[ib.index[slot]] = ib.value[slot]
-            events.append((t0 + min(max((t_recv - wall_start) / span, 0.0), 1.0) * dt, u.copy()))
-            ib.counters[1] += 1
-        t_a = time.perf_counter()
-        status = st.tick(events=events)
-        self._step_times.append(time.perf_counter() - t_a)
-        self._after_ticks(1, status, [])
-        return status
-
-    def _after_ticks(self, n: int, status: int, _: list) -> None:
-        if status == FAILED:
-            self.resets += 1
-            self._last_reset_reason = f"solver step failed near t={self.stepper.time:.4f} s; model reset to rest"
-        before = self.ticks
-        self.ticks += n
-        if self.ticks // self._publish_every != before // self._publish_every or n >= self._publish_every:
-            self._last_outputs = self.stepper.outputs()
-            if self.on_publish is not None:
-                self.on_publish(self.stepper.time, self._last_outputs)
-
-    # -- the real-time thread ----------------------------------------------------------
+    # -- the threads -------------------------------------------------------------------
     def _loop(self) -> None:
-        try:  # wake-ups 1 us after the deadline instead of the default 50 us slack
-            ctypes.CDLL(None).prctl(_PR_SET_TIMERSLACK, 1000, 0, 0, 0)
-        except (OSError, AttributeError):
-            pass
+        _timer_slack_1us()
         if self.realtime_priority > 0:
             try:  # this thread only (pid 0 = the calling thread on Linux)
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
@@ -246,107 +344,215 @@ class ValveRuntime:
             except (OSError, AttributeError) as exc:
                 self.scheduling = f"SCHED_OTHER (SCHED_FIFO {self.realtime_priority} refused: {exc})"
         timespec = np.zeros(2, dtype=np.int64)
-        clock = np.zeros(rt.CK_SIZE, dtype=np.int64)
-
-        def restart_grid(origin_ns: int) -> None:
-            clock[rt.CK_ORIGIN] = origin_ns
-            clock[rt.CK_PERIOD] = int(round(self.stepper.dt * 1e9))
-            clock[rt.CK_K] = 0
-            clock[rt.CK_WALL_PREV] = origin_ns
-
-        restart_grid(time.monotonic_ns())
-        failed_seen = 0
+        clock = self._clock
         while not self._stop.is_set():
-            if self._apply_staged():
-                restart_grid(time.monotonic_ns())
-            now = time.monotonic_ns()
-            self._watchdog(now)
-            n = self._publish_every - (self.ticks % self._publish_every)
-            n = max(1, min(n, int(MAX_CHUNK_S * self.stepper.rate_hz) or 1))
-            step_ns = np.zeros(n, dtype=np.int64)
-            overruns_before = int(clock[rt.CK_OVERRUNS])
-            status = self.stepper.realtime_chunk(clock, n, self.inbox, step_ns, timespec)
-            self.overruns += int(clock[rt.CK_OVERRUNS]) - overruns_before
-            self._step_times.extend((step_ns * 1e-9).tolist())
-            failed = int(clock[rt.CK_FAILED])
-            if failed > failed_seen:
-                failed_seen = failed
-                status = FAILED
-                self.stepper.reset(self.model.rest_state(self.model.fail_safe_inputs(self.stepper.u)))
-            self._after_ticks(n, status, [])
+            self._apply_staged()
+            with self._lock:
+                if self._stop.is_set():
+                    break
+                if self._staged_model is not None or self._staged_rate is not None:
+                    continue
+                clock[rt.CK_STOP] = 0
+            self.stepper.realtime_chunk(clock, self._t_base, self.inbox, self._hist, timespec,
+                                        self._watched, self._safe, self._outputs)
+
+    def _pump(self) -> None:
+        """The output thread: the newest tick's outputs to every sink when it is due."""
+        _timer_slack_1us()
+        clock = self._clock
+        delay_ns = int(OUTPUT_DELAY_S * 1e9)
+        while not self._stop.is_set():
+            sinks = self._sinks
+            self._sinks_changed.clear()
+            if not sinks:
+                self._sinks_changed.wait(0.5)
+                continue
+            k_due = min(s.next_k for s in sinks)
+            period = int(clock[rt.CK_PERIOD])
+            target = int(clock[rt.CK_ORIGIN]) + k_due * period + delay_ns
+            wait = (target - time.monotonic_ns()) * 1e-9
+            if wait > 0 and (self._sinks_changed.wait(wait) or self._stop.is_set()):
+                continue  # sinks or the grid changed: plan again
+            newest = self._outputs.newest(clock)
+            if newest is None:
+                continue
+            _seq, t, y = newest
+            k = int(round((t - self._t_base) / self.stepper.dt))
+            if k < k_due:  # that tick is not done yet
+                if self._stop.wait(min(period * 1e-9, 0.001)):
+                    return
+                continue
+            self._last_outputs = y
+            for s in sinks:
+                if s.next_k > k:
+                    continue
+                s.next_k = (k // s.every + 1) * s.every
+                try:
+                    s.callback(t, y)
+                except Exception as exc:  # reported in diagnostics; the thread must live on
+                    s.errors += 1
+                    s.last_error = f"{type(exc).__name__}: {exc}"
+            late = time.monotonic_ns() - (int(clock[rt.CK_ORIGIN]) + k_due * period)
+            self._handovers += 1
+            self._handover_sum += late
+            if late > self._handover_max:
+                self._handover_max = late
+            b = late // 50_000
+            self._handover_hist[b if b < 255 else 255] += 1
 
     def start(self) -> None:
         if self._thread is not None:
             return
         self._stop.clear()
-        self.origin = time.monotonic() - self.stepper.time
-        self._last_command_ns = time.monotonic_ns()
-        self._period_start_ns = time.monotonic_ns()
+        self._clock[rt.CK_STOP] = 0
+        now = time.monotonic_ns()
+        self._regrid(now)
+        self._clock[rt.CK_WD_LAST] = now
+        self._mark = self._marks(now)
+        for s in self._sinks:
+            s.next_k = 0
         self._thread = threading.Thread(target=self._loop, name=f"{self.model.name}-rt", daemon=True)
         self._thread.start()
+        self._pump_thread = threading.Thread(target=self._pump, name=f"{self.model.name}-out", daemon=True)
+        self._pump_thread.start()
 
     def stop(self) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
+        self._clock[rt.CK_STOP] = 1
+        self._sinks_changed.set()
+        for thread in (self._thread, self._pump_thread):
+            if thread is not None:
+                thread.join(timeout=5.0)
+        self._thread = self._pump_thread = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
 
     # -- reporting -----------------------------------------------------------------------
     def outputs(self) -> dict[str, float]:
-        return dict(zip(self.model.output_names(), map(float, self._last_outputs)))
+        newest = self._outputs.newest(self._clock)
+        y = newest[2] if newest is not None else self._last_outputs
+        return dict(zip(self.model.output_names(), map(float, y)))
+
+    def _marks(self, now_ns: int) -> dict[str, Any]:
+        c = self._clock
+        return {"ns": now_ns, "ticks": int(c[rt.CK_TICKS]), "model": self.model_time(), "late": int(c[rt.CK_LATE]),
+                "jumps": int(c[rt.CK_JUMPS]), "steps": int(c[rt.CK_STEP_SUM]),
+                "hist": self._hist.copy(), "trips": int(c[rt.CK_WD_TRIPS]), "ev_late": int(c[rt.CK_EV_LATE]),
+                "failed": int(c[rt.CK_FAILED])}
+
+    def timing(self) -> dict[str, float]:
+        """Cumulative real-time figures (ticks, late ticks, catch-ups, jumps, lag percentiles)."""
+        c = self._clock
+        period = c[rt.CK_PERIOD] * 1e-9
+        lag = self._hist[rt.H_LAG]
+        scale = 1.0 / rt.LAG_BINS_PER_TICK
+        return {
+            "ticks": float(c[rt.CK_TICKS]),
+            "late_ticks": float(c[rt.CK_LATE]),
+            "catch_ups": float(c[rt.CK_CATCHUPS]),
+            "time_jumps": float(c[rt.CK_JUMPS]),
+            "jumped_s": float(c[rt.CK_JUMPED] * period),
+            "lag_p99_ticks": rt.hist_percentile(lag, 0.99) * scale,
+            "lag_p999_ticks": rt.hist_percentile(lag, 0.999) * scale,
+            "lag_max_ticks": float(max(self._lag_worst_ns, int(c[rt.CK_LAG_MAX])) * 1e-9 / period),
+            "ticks_beyond_one_tick_lag": float(lag[rt.LAG_BINS_PER_TICK:].sum()),
+            "watchdog_trips": float(c[rt.CK_WD_TRIPS]),
+            "late_events": float(c[rt.CK_EV_LATE]),
+        }
 
     def diagnostics(self) -> Diagnostics:
-        """Snapshot since the previous call: rate, overruns, step times, faults."""
+        """Snapshot since the previous call: rate, model-minus-wall offset, catch-ups, jumps, faults."""
         now = time.monotonic_ns()
-        elapsed = max((now - self._period_start_ns) * 1e-9, 1e-9)
-        ticks = self.ticks - self._period_start_ticks
-        model_dt = self.stepper.time - self._period_start_model
-        times = np.array(self._step_times) if self._step_times else np.zeros(1)
-        self._step_times.clear()
+        c = self._clock
+        mark, self._mark = self._mark, self._marks(now)
+        new = self._mark
+        elapsed = max((now - mark["ns"]) * 1e-9, 1e-9)
+        period_ns = int(c[rt.CK_PERIOD])
+        ticks = new["ticks"] - mark["ticks"]
+        hist = new["hist"] - mark["hist"]
+        step_sum = new["steps"] - mark["steps"]
+        step_max, lag_max = int(c[rt.CK_STEP_MAX]), int(c[rt.CK_LAG_MAX])
+        longest, ev_late_max = int(c[rt.CK_MAX_CATCHUP]), int(c[rt.CK_EV_LATE_MAX])
+        c[rt.CK_RESET] = 1  # the loop zeroes the maxima at its next tick
+        self._lag_worst_ns = max(self._lag_worst_ns, lag_max)
+        period_late = new["late"] - mark["late"]
+        period_jumps = new["jumps"] - mark["jumps"]
+        failed = new["failed"] - mark["failed"]
+        handovers = max(self._handovers, 1)
+        handover = {"output_handovers": self._handovers,
+                    "output_delay_mean_us": self._handover_sum / handovers * 1e-3,
+                    "output_delay_p99_us": rt.hist_percentile(self._handover_hist, 0.99) * 50.0,
+                    "output_delay_max_us": self._handover_max * 1e-3}
+        self._handovers = self._handover_sum = self._handover_max = 0
+        self._handover_hist[:] = 0
         stats = self.stepper.stats()
         with self._lock:
             rejections, self._rejections_since_report = self._rejections_since_report, 0
             rejected_total = sum(self.rejected.values())
             last_rejection = self.last_rejection
-        period_overruns = self.overruns - self._period_overruns
-        self._period_start_ns = now
-        self._period_start_ticks = self.ticks
-        self._period_start_model = self.stepper.time
-        self._period_overruns = self.overruns
         level, message = OK_LEVEL, "running"
         if rejections:
             level, message = WARN_LEVEL, f"rejected {rejections} input(s): {last_rejection}"
-        if ticks and period_overruns > 0.01 * ticks:
+        if ticks and period_late > 0.01 * ticks:
             level = max(level, WARN_LEVEL)
             if not rejections:
-                message = f"{period_overruns} missed deadline(s) in {ticks} ticks"
-        if self._last_reset_reason:
+                message = f"{period_late} late tick(s) caught up in {ticks} ticks"
+        if period_jumps:
             level = max(level, WARN_LEVEL)
-            message = self._last_reset_reason
-            self._last_reset_reason = ""
+            message = (f"model time jumped {period_jumps} time(s) (the thread was more than "
+                       f"{self.max_catch_up_s:g} s behind the wall clock); state held")
+        if failed:
+            level = max(level, WARN_LEVEL)
+            message = f"{failed} solver step(s) failed; model reset to rest each time"
+        sink_errors = [s for s in self._sinks if s.errors]
+        if sink_errors:
+            level = max(level, ERROR_LEVEL)
+            message = "; ".join(f"{s.name}: {s.errors} error(s), last {s.last_error}" for s in sink_errors)
         if self.watchdog_tripped:
             names = ", ".join(n for n in self.model.fail_safe)
             level = ERROR_LEVEL
             message = f"watchdog: no {names} for > {self.input_timeout_s:g} s, fail-safe inputs applied"
+        mean_step = step_sum / ticks if ticks else 0.0
+        timing = self.timing()
         values: dict[str, Any] = {
             "rate_hz": self.stepper.rate_hz,
             "scheduling": self.scheduling,
             "tick_rate_achieved_hz": ticks / elapsed,
-            "ticks": self.ticks,
-            "overruns": self.overruns,
-            "overruns_last_period": period_overruns,
-            "worst_step_time_us": float(times.max() * 1e6),
-            "p99_step_time_us": float(np.percentile(times, 99) * 1e6),
-            "mean_step_time_us": float(times.mean() * 1e6),
-            "real_time_factor": model_dt / elapsed,
-            "compute_headroom": self.stepper.dt / max(float(times.mean()), 1e-12),
+            "real_time_factor": (new["model"] - mark["model"]) / elapsed,
+            "ticks": new["ticks"],
+            "late_ticks": new["late"],
+            "late_ticks_last_period": period_late,
+            "catch_ups": int(c[rt.CK_CATCHUPS]),
+            "longest_catch_up_ticks": longest,
+            "time_jumps": new["jumps"],
+            "time_jumps_last_period": period_jumps,
+            "jumped_s": timing["jumped_s"],
+            "max_catch_up_s": self.max_catch_up_s,
+            "model_minus_wall_s": -self.lag() if self.running else 0.0,
+            "model_minus_wall_worst_s": -lag_max * 1e-9,
+            "model_minus_wall_worst_ever_s": -self._lag_worst_ns * 1e-9,
+            "lag_p999_ticks_last_period": rt.hist_percentile(hist[rt.H_LAG], 0.999) / rt.LAG_BINS_PER_TICK,
+            "lag_p999_ticks": timing["lag_p999_ticks"],
+            "ticks_beyond_one_tick_lag": int(timing["ticks_beyond_one_tick_lag"]),
+            "worst_step_time_us": step_max * 1e-3,
+            "p99_step_time_us": rt.hist_percentile(hist[rt.H_STEP], 0.99),
+            "mean_step_time_us": mean_step * 1e-3,
+            "compute_headroom": period_ns / max(mean_step, 1.0),
+            "model_cpu_percent": 100.0 * step_sum * 1e-9 / elapsed,
+            **handover,
+            "input_events": int(c[rt.CK_EVENTS]),
+            "late_input_events": new["ev_late"],
+            "late_input_event_max_us": ev_late_max * 1e-3,
             "rejected_inputs": rejected_total,
             "dropped_inputs": self.inbox.dropped,
             "watchdog": "tripped" if self.watchdog_tripped else "ok",
+            "watchdog_trips": new["trips"],
             "solver_resets": self.resets,
             "solver_substeps": stats.accepted,
             "solver_rejected_substeps": stats.rejected,
-            "model_time_s": self.stepper.time,
+            "model_time_s": self.model_time(),
         }
         return Diagnostics(level, message, {k: _fmt(v) for k, v in values.items()})
 
@@ -359,3 +565,6 @@ def _fmt(value: Any) -> str:
 
 def inputs_dict(model: ValveModel, u: np.ndarray) -> Mapping[str, float]:
     return dict(zip(model.input_names(), map(float, u)))
+
+
+__all__ = ["ValveRuntime", "Diagnostics", "OutputSink", "OK_LEVEL", "WARN_LEVEL", "ERROR_LEVEL"]

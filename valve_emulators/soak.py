@@ -1,63 +1,77 @@
-"""``valve-emulators bench soak``: a rig under load for minutes, measured.
+"""``valve-emulators bench soak``: a rig driven over CAN for minutes, measured against the HIL goals.
 
-Starts a rig of valve nodes (default: six: two brake valves, two EHPVs, a
-servo valve and an EPVA, each in its own process), drives every instance with
-its demo command profile from one driver, and every ``sample_s`` records each
-node's tick rate and overruns (from its ``/diagnostics``) and its resident
-memory (``/proc/<pid>/status``). The report gives, per node, the achieved
-tick rate as a share of nominal, the missed deadlines, and the RSS slope
-(least squares over the samples after the first 20 % of the run, kB/min).
-``--sweep`` instead runs 2, 4, 6, 8, ... brake valves for a shorter time each
-to show where the machine stops holding the rate.
+Starts a rig (default: the default rig's six valves: two brake valves and two
+EHPVs at 1 kHz, a servo valve and an EPVA at 2 kHz), each valve node its own
+CAN endpoint, as :class:`~valve_emulators.rig.session.RigSession` runs it
+(node processes on SocketCAN; all in this process on python-can's virtual bus
+when there is no vcan0, which the report says). An ECU emulator in this
+process sends every instance's command frame at its DBC cycle with the
+instance's demo profile (repeated) and checks every status frame. Every
+``sample_s`` it records each node's ``/diagnostics`` and resident memory.
 
-With ``can`` (the CLI's default; ``--no-can`` drives the topics) the driver is an ECU emulator on the CAN bus and
-the CAN bridge forwards its commands (SocketCAN ``vcan0`` when it exists, the
-bridge a supervised ``can_bridge_node`` process; else python-can's virtual
-bus with the bridge in this process); the report adds, per instance, the
-status frames received against those the DBC cycle asks for, status frames
-lost (counter jumps seen by the ECU) and commands the bridge dropped.
+The report, per node, over the measured window (after start-up):
+
+* model time against wall time: the share of ticks that ended more than one
+  tick after the wall instant their model time stands for (the goal "within
+  1 tick at p99.9" is a share of at most 0.1 %), the worst lag, late ticks
+  caught up and time jumps;
+* watchdog trips, command timeouts (Fault), outputs stale (Stale), commands
+  lost (sent by the ECU, never received) or dropped by the endpoint, status
+  frames lost (counter jumps at the ECU) and received against what the DBC
+  cycle asks for;
+* CPU of the node's process beside its model's own compute, and the RSS slope.
+
+``--sweep`` runs 1, 2, 3, ... copies of the rig's valves for a shorter time
+each, to show how many this machine holds at those goals.
 """
 
 from __future__ import annotations
 
-import statistics
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from .rig.config import RigSpec, parse_rig
-from .rig.supervisor import Supervisor
+from .rig.config import RigSpec, load_rig, parse_rig
 
 DEFAULT_VALVES = ("brake_valve", "brake_valve", "ehpv", "ehpv", "servo_valve", "epva")
-
-
-@dataclass
-class CanSamples:
-    """CAN counters of one instance over the measured window."""
-
-    namespace: str
-    cycle_s: float
-    seconds: float = 0.0
-    status_frames: int = 0
-    status_errors: dict[str, int] = field(default_factory=dict)
-    commands_sent: int = 0
-    commands_valid: int | None = None  # None: the bridge runs in a process of its own
-    bridge_drops: dict[str, int] | None = field(default_factory=dict)  # None: as commands_valid
-    stale_frames: int = 0
+LAG_GOAL_SHARE = 0.001  # p99.9 of the ticks within one tick of wall time
 
 
 @dataclass
 class NodeSamples:
+    """One valve node over the soak (cumulative counters at the first and the newest sample)."""
+
     name: str
+    namespace: str
     valve: str
     nominal_hz: float
+    first: dict[str, float] = field(default_factory=dict)
+    last: dict[str, float] = field(default_factory=dict)
+    worst_lag_s: float = 0.0
     rates: list[float] = field(default_factory=list)
-    overruns: list[int] = field(default_factory=list)
     rss_kb: list[tuple[float, int]] = field(default_factory=list)
+    cpu: list[tuple[float, float]] = field(default_factory=list)  # (wall s, process CPU s)
     restarts: int = 0
-    can: CanSamples | None = None
+    # CAN, as the ECU saw it
+    status_cycle_s: float = 0.0
+    status_frames: int = 0
+    status_errors: dict[str, int] = field(default_factory=dict)
+    flagged_frames: int = 0  # status frames with Fault or Stale
+    commands_sent: int = 0  # since the ECU started
+    commands_received: float = 0.0  # by the endpoint, since it started (before the ECU)
+
+    def delta(self, key: str) -> float:
+        return self.last.get(key, 0.0) - self.first.get(key, 0.0)
+
+
+_NODE_KEYS = ("ticks", "late_ticks", "time_jumps", "ticks_beyond_one_tick_lag", "watchdog_trips",
+              "late_input_events", "solver_resets")
+_CAN_KEYS = ("frames_in", "frames_valid", "command_timeouts")
 
 
 def _rss_kb(pid: int | None) -> int | None:
@@ -72,196 +86,178 @@ def _rss_kb(pid: int | None) -> int | None:
     return None
 
 
-def soak_rig(valves: tuple[str, ...], realtime_priority: int = 0) -> RigSpec:
-    extra = {"realtime_priority": float(realtime_priority)} if realtime_priority else {}
-    entries = [{"valve": v, "namespace": f"/soak/{v}_{i}", **extra} for i, v in enumerate(valves)]
-    return parse_rig({"rig": {"name": "soak", "valves": entries,
-                              "supervisor": {"max_restarts": 0, "restart_window_s": 1.0}}})
+def _cpu_s(pid: int | None) -> float | None:
+    if pid is None:
+        return None
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _can_mapping(rig: RigSpec, path: Path) -> Path:
-    """A mapping for the soak's instances on the shipped frames, two of a kind at ID offsets."""
+def soak_rig(valves: tuple[str, ...], realtime_priority: int = 50, copies: int = 1) -> RigSpec:
+    """A rig of ``valves`` (``copies`` times), each its own CAN endpoint on the shipped frames at ID offsets."""
+    import tempfile
+
     import yaml
 
     from .params import config_dir
 
+    extra = {"realtime_priority": float(realtime_priority)} if realtime_priority else {}
+    entries, instances = [], []
     count: dict[str, int] = {}
-    instances = []
-    for inst in rig.valves:
-        k = count.get(inst.valve, 0)
-        count[inst.valve] = k + 1
-        entry: dict = {"namespace": inst.namespace, "valve": inst.valve}
-        if k:
-            # 29-bit J1939 (EPVA): the next destination / source address; 11-bit: the next pair of IDs
-            entry["id_offset"] = {"command": 0x100 * k, "status": k} if inst.valve == "epva" else 2 * k
-        instances.append(entry)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump({"extends": str(config_dir() / "can_bridge.yaml"), "instances": instances}))
-    return path
+    for c in range(copies):
+        for i, v in enumerate(valves):
+            ns = f"/soak/{v}_{c * len(valves) + i}"
+            entries.append({"valve": v, "namespace": ns, **extra})
+            k = count.get(v, 0)
+            count[v] = k + 1
+            entry: dict[str, Any] = {"namespace": ns, "valve": v}
+            if k:
+                # 29-bit J1939 (EPVA): the next destination / source address; 11-bit: the next pair of IDs
+                entry["id_offset"] = {"command": 0x100 * k, "status": k} if v == "epva" else 2 * k
+            instances.append(entry)
+    mapping = Path(tempfile.mkdtemp(prefix="soak_")) / "can_mapping.yaml"
+    mapping.write_text(yaml.safe_dump({"extends": str(config_dir() / "can_bridge.yaml"), "instances": instances}))
+    return parse_rig({"rig": {"name": "soak", "valves": entries,
+                              "can": {"mapping": str(mapping), "interface": "auto", "channel": "vcan0"},
+                              "supervisor": {"max_restarts": 0, "restart_window_s": 1.0}}})
 
 
-def run_soak(valves: tuple[str, ...] = DEFAULT_VALVES, *, minutes: float = 10.0, sample_s: float = 10.0,
-             log_dir: Path = Path("rig_logs/soak"), drive: bool = True, quiet: bool = False,
-             can: bool = False, realtime_priority: int = 0) -> list[NodeSamples]:
-    """Run the soak and return the samples of every node (and of CAN, with ``can``)."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
+def _values(status: Any, keys: tuple[str, ...]) -> dict[str, float]:
+    out = {}
+    for k in keys:
+        try:
+            out[k] = float(status.values[k])
+        except (KeyError, TypeError, ValueError):
+            pass
+    return out
 
-    from .demo import SCRIPTS, _due
+
+def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
+             log_dir: Path = Path("rig_logs/soak"), quiet: bool = False) -> tuple[list[NodeSamples], str]:
+    """Run the soak; returns the samples of every node and where it ran."""
+    from .can.ecu import EcuEmulator
+    from .demo import SCRIPTS
     from .models import create
-    from .nodes.messages import message_type, scalar_message
-    from .rig.status import DiagnosticsMonitor
+    from .rig.session import RigSession
 
-    rig = soak_rig(valves, realtime_priority)
-    bridge_thread = ecu = bus = config = None
-    if can:
-        import can as pycan
-
-        from .can.ecu import EcuEmulator, choose_bus
-        from .can.mapping import load as load_mapping
-
-        mapping = _can_mapping(rig, log_dir / "can_mapping.yaml")
-        config = load_mapping(mapping)
-        interface, channel, why = choose_bus("vcan0")
-        if not quiet:
-            print(f"CAN: {why}", flush=True)
-        if interface == "socketcan":
-            rig.can_bridge.enabled = True
-            rig.can_bridge.mapping, rig.can_bridge.interface, rig.can_bridge.channel = mapping, interface, channel
-    sup = Supervisor(rig, log_dir)
+    session = RigSession(rig, log_dir)
     samples = []
     for inst in rig.valves:
         model = create(inst.valve)
-        samples.append(NodeSamples(inst.node_name, inst.valve, float(model.node_defaults["rate_hz"].value)))
-    sup.start()
-    monitor = DiagnosticsMonitor("soak_monitor")
-    sup.on_down = monitor.announce_down
-    ctx = driver = executor = None
-    if not can:  # the driver publishes on the valves' topics
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
-        driver = rclpy.create_node("soak_driver", context=ctx)
-        executor = SingleThreadedExecutor(context=ctx)
-        executor.add_node(driver)
-    pubs = []
-    for inst in rig.valves:
-        model = create(inst.valve)
-        per = {}
-        if driver is not None:
-            for sig in model.inputs:
-                mt = message_type(sig.unit)
-                per[sig.name] = (driver.create_publisher(mt, f"{inst.namespace}/{sig.name}", 10), mt)
-        pubs.append((inst, per))
+        rate = float(inst.settings.get("rate_hz") or model.node_defaults["rate_hz"].value)
+        samples.append(NodeSamples(inst.node_name, inst.namespace, inst.valve, rate))
+    if not quiet:
+        print(f"soak: {session.description}", flush=True)
+    bus = ecu = None
+    tty = sys.stdout.isatty()
     try:
-        if can:
-            if interface == "virtual":
-                from .nodes.can_bridge_node import BridgeThread
+        session.start()
+        bus = session.open_bus()
+        ecu = EcuEmulator(bus, session.config)
+        for s in samples:
+            ecu.set_values(s.namespace, SCRIPTS[s.valve].commands(0.0))
+            s.status_cycle_s = session.config.instance(s.namespace).statuses[0].cycle_s
+        ecu.start()
+        session.wait_live(ecu, 300.0)
+        time.sleep(2.0)  # the nodes report once a second: a report from after start-up
+        ecu.drive({s.namespace: (lambda t, f=SCRIPTS[s.valve]: f.commands(t % f.duration)) for s in samples})
+        flagged = {s.namespace: 0 for s in samples}
 
-                bridge_thread = BridgeThread(interface=interface, channel=channel, mapping_file=str(mapping))
-            bus = pycan.Bus(interface=interface, channel=channel)
-            ecu = EcuEmulator(bus, config)
-            for inst in rig.valves:
-                ecu.set_values(inst.namespace, SCRIPTS[inst.valve].commands(0.0))
-            ecu.start()
-        deadline = time.monotonic() + 120.0
-        while time.monotonic() < deadline and not all(monitor.get(s.name).level < 3 for s in samples):
+        def on_status(r: Any) -> None:
+            flagged[r.namespace] += int(r.fault or r.stale)
+
+        ecu.listeners.append(on_status)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:  # the first sample: every node and its CAN endpoint reporting
+            snap = session.monitor.all()
+            if all(s.name in snap and any(k.startswith(s.name + ": CAN instance") for k in snap) for s in samples):
+                break
             time.sleep(0.2)
-        if ecu is not None:
-            ecu.wait_for(lambda: all((r := ecu.latest(i.namespace)) is not None and not r.stale
-                                     for i in rig.valves), 60.0)
-            time.sleep(1.0)
-            can0 = _can_counters(ecu, bridge_thread, rig)
         t0 = time.monotonic()
+        can0 = {s.namespace: (ecu.stats[s.namespace].status_frames, dict(ecu.stats[s.namespace].status_errors),
+                              ecu.stats[s.namespace].commands_sent) for s in samples}
+        flagged0 = dict(flagged)
         end = t0 + minutes * 60.0
-        next_sample = t0 + sample_s
-        sent: dict = {}
-        stale_seen = {i.namespace: 0 for i in rig.valves}
-        last_reading: dict = {}
-        while (now := time.monotonic()) < end:
-            t = now - t0
-            if drive:
-                for inst, per in pubs:
-                    script = SCRIPTS[inst.valve]
-                    cmds = script.commands(t % script.duration)
-                    if ecu is not None:
-                        ecu.set_values(inst.namespace, cmds)
-                        r = ecu.latest(inst.namespace)
-                        if r is not None and r is not last_reading.get(inst.namespace):
-                            last_reading[inst.namespace] = r
-                            stale_seen[inst.namespace] += int(r.stale or r.fault)
-                        continue
-                    for name, value in cmds.items():
-                        if _due(sent, inst.namespace, name, value, t, 0.05):
-                            pub, mt = per[name]
-                            pub.publish(scalar_message(mt, value))
+        next_sample = t0
+        while True:
+            now = time.monotonic()
             if now >= next_sample:
+                _sample(session, samples, now - t0, first=next_sample == t0)
                 next_sample += sample_s
-                for s, child in zip(samples, sup.children):
-                    st = monitor.get(s.name)
-                    if st.level < 3:
-                        s.rates.append(float(st.values.get("tick_rate_achieved_hz", "nan")))
-                        s.overruns.append(int(st.values.get("overruns", "0")))
-                    rss = _rss_kb(child.pid)
-                    if rss is not None:
-                        s.rss_kb.append((now - t0, rss))
-                sup.poll()
-                if not quiet:
-                    worst = min((min(s.rates[-1:] or [0.0]) / s.nominal_hz for s in samples), default=0.0)
-                    print(f"\r[{t / 60:5.1f}/{minutes:g} min] worst node at {worst:.1%} of its rate", end="",
-                          flush=True)
-            if executor is not None:
-                executor.spin_once(timeout_sec=0.002)
-            else:
-                time.sleep(0.005)
-        if ecu is not None:
-            can1 = _can_counters(ecu, bridge_thread, rig)
-            seconds = time.monotonic() - t0
-            for s, inst in zip(samples, rig.valves):
-                ns = inst.namespace
-                a, b = can0[ns], can1[ns]
-                s.can = CanSamples(
-                    ns, config.instance(ns).statuses[0].cycle_s, seconds,
-                    b["status_frames"] - a["status_frames"],
-                    {k: v - a["status_errors"].get(k, 0) for k, v in b["status_errors"].items()},
-                    b["commands_sent"] - a["commands_sent"],
-                    None if b["valid"] is None else b["valid"] - a["valid"],
-                    None if b["drops"] is None else
-                    {k: v - a["drops"].get(k, 0) for k, v in b["drops"].items() if v - a["drops"].get(k, 0)},
-                    stale_seen[ns])
+                if not quiet and now > t0:
+                    worst = max((s.delta("ticks_beyond_one_tick_lag") / max(s.delta("ticks"), 1) for s in samples),
+                                default=0.0)
+                    line = (f"[{(now - t0) / 60:5.1f}/{minutes:g} min] worst node: {worst:.3%} of its ticks more "
+                            f"than one tick behind")
+                    print("\r" + line if tty else line, end="" if tty else "\n", flush=True)
+            for e in session.poll():
+                print("\n" + e, flush=True)
+            if now >= end:
+                break
+            time.sleep(min(0.2, max(0.0, min(next_sample, end) - time.monotonic())))
+        _sample(session, samples, time.monotonic() - t0, first=False)
+        for s in samples:
+            frames0, errors0, _ = can0[s.namespace]
+            st = ecu.stats[s.namespace]
+            s.status_frames = st.status_frames - frames0
+            s.status_errors = {k: v - errors0.get(k, 0) for k, v in st.status_errors.items() if v - errors0.get(k, 0)}
+            s.flagged_frames = flagged[s.namespace] - flagged0[s.namespace]
+            s.restarts = session.restarts(s.name)
+        # every command frame the ECU ever sent against every one the endpoints received: after the ECU
+        # stopped and each node reported once more (its reports are up to a second old)
+        ecu.stop()
+        stopped = time.monotonic()
+        for s in samples:
+            s.commands_sent = ecu.stats[s.namespace].commands_sent
+        deadline = stopped + 5.0
+        while time.monotonic() < deadline:
+            snap = session.monitor.all()
+            if all((can := next((v for k, v in snap.items() if k.startswith(s.name + ": CAN instance")), None))
+                   is not None and can.received > stopped + 0.1 for s in samples):
+                break
+            time.sleep(0.1)
+        for s in samples:
+            can = next((v for k, v in session.monitor.all().items() if k.startswith(s.name + ": CAN instance")), None)
+            s.commands_received = float(can.values.get("frames_in", "nan")) if can is not None else float("nan")
         if not quiet:
             print()
+        return samples, session.description
     finally:
-        for s, child in zip(samples, sup.children):
-            s.restarts = len(child.restarts) + (1 if child.state == "failed" else 0)
         if ecu is not None:
             ecu.close()
         if bus is not None:
             bus.shutdown()
-        if bridge_thread is not None:
-            bridge_thread.stop()
-        if executor is not None:
-            executor.shutdown()
-            driver.destroy_node()
-            rclpy.try_shutdown(context=ctx)
-        monitor.close()
-        sup.stop()
-    return samples
+        session.stop()
 
 
-def _can_counters(ecu, bridge_thread, rig: RigSpec) -> dict[str, dict]:  # noqa: ANN001
-    """ECU-side counters per instance, and the bridge's when it runs in this process
-    (else ``valid`` and ``drops`` are None: the bridge process reports them on /diagnostics)."""
-    bc = bridge_thread.bridge.counters() if bridge_thread is not None else None
-    out = {}
-    for inst in rig.valves:
-        ns = inst.namespace
-        st = ecu.stats[ns]
-        out[ns] = {"status_frames": st.status_frames, "status_errors": dict(st.status_errors),
-                   "commands_sent": st.commands_sent,
-                   "valid": bc["valid"][ns] if bc else None,
-                   "drops": dict(bc["drops_by_instance"][ns]) if bc else None}
-    return out
+def _sample(session: Any, samples: list[NodeSamples], t: float, first: bool) -> None:
+    snap = session.monitor.all()
+    for s in samples:
+        st = snap.get(s.name)
+        if st is None:
+            continue
+        values = _values(st, _NODE_KEYS)
+        can = next((v for k, v in snap.items() if k.startswith(s.name + ": CAN instance")), None)
+        if can is not None:
+            values.update(_values(can, _CAN_KEYS))
+            values["dropped"] = sum(float(v) for k, v in can.values.items() if k.startswith("dropped."))
+        if first:
+            s.first = values
+        s.last = values
+        try:
+            s.worst_lag_s = max(s.worst_lag_s, -float(st.values["model_minus_wall_worst_s"]))
+            s.rates.append(float(st.values["tick_rate_achieved_hz"]))
+        except (KeyError, ValueError):
+            pass
+        pid = session.pid_of(s.name)
+        rss, cpu = _rss_kb(pid), _cpu_s(pid)
+        if rss is not None:
+            s.rss_kb.append((t, rss))
+        if cpu is not None:
+            s.cpu.append((t, cpu))
 
 
 def rss_slope_kb_per_min(points: list[tuple[float, int]]) -> float:
@@ -273,71 +269,105 @@ def rss_slope_kb_per_min(points: list[tuple[float, int]]) -> float:
     return float(np.polyfit(t, r, 1)[0])
 
 
-def format_report(samples: list[NodeSamples], minutes: float) -> str:
-    lines = [f"soak: {len(samples)} valve nodes, {minutes:g} min", "",
-             "| node | nominal Hz | mean achieved | min achieved | missed deadlines | RSS start kB | RSS end kB "
-             "| RSS slope kB/min | restarts |", "|" + "---|" * 9]
+def goals_met(s: NodeSamples) -> list[str]:
+    """The goals this node missed (empty: all met)."""
+    missed = []
+    ticks = max(s.delta("ticks"), 1.0)
+    if s.delta("ticks_beyond_one_tick_lag") / ticks > LAG_GOAL_SHARE:
+        missed.append("lag")
+    if s.delta("time_jumps"):
+        missed.append("jumps")
+    if s.delta("watchdog_trips") or s.delta("command_timeouts"):
+        missed.append("trips")
+    if s.flagged_frames:
+        missed.append("Fault/Stale")
+    if s.delta("dropped") or s.commands_sent != s.commands_received or sum(s.status_errors.values()):
+        missed.append("frames")
+    return missed
+
+
+def format_report(samples: list[NodeSamples], minutes: float, where: str) -> str:
+    lines = [f"soak: {len(samples)} valve nodes, {minutes:g} min; {where}", "",
+             "| node | Hz | ticks > 1 tick behind (goal <= 0.1 %) | worst lag ms | late ticks caught up | time jumps "
+             "| watchdog trips / command timeouts | late input events | solver resets |", "|" + "---|" * 9]
     for s in samples:
-        rates = [r for r in s.rates if r == r]
-        mean = statistics.fmean(rates) if rates else float("nan")
-        low = min(rates) if rates else float("nan")
-        missed = (s.overruns[-1] - s.overruns[0]) if len(s.overruns) > 1 else 0
+        ticks = max(s.delta("ticks"), 1.0)
         lines.append(
-            f"| {s.name} | {s.nominal_hz:g} | {mean / s.nominal_hz:.2%} | {low / s.nominal_hz:.2%} | {missed} "
-            f"| {s.rss_kb[0][1] if s.rss_kb else '-'} | {s.rss_kb[-1][1] if s.rss_kb else '-'} "
-            f"| {rss_slope_kb_per_min(s.rss_kb):.1f} | {s.restarts} |")
-    cans = [s.can for s in samples if s.can is not None]
-    if cans:
-        lines += ["", "| instance | status frames | expected (DBC cycle) | status frames lost (counter jumps) | "
-                  "commands sent | accepted by the bridge | dropped by the bridge | status Stale/Fault |",
-                  "|" + "---|" * 8]
-        for c in cans:
-            lost = sum(c.status_errors.values())
-            unknown = "- (bridge /diagnostics)"
-            drops = unknown if c.bridge_drops is None else (
-                ", ".join(f"{k} {v}" for k, v in c.bridge_drops.items()) or "0")
-            valid = unknown if c.commands_valid is None else c.commands_valid
-            lines.append(f"| {c.namespace} | {c.status_frames} | {c.seconds / c.cycle_s:.0f} | {lost} "
-                         f"{c.status_errors or ''} | {c.commands_sent} | {valid} | {drops} "
-                         f"| {c.stale_frames} |")
+            f"| {s.name} | {s.nominal_hz:g} | {s.delta('ticks_beyond_one_tick_lag') / ticks:.3%} "
+            f"({s.delta('ticks_beyond_one_tick_lag'):.0f} of {ticks:.0f}) | {s.worst_lag_s * 1e3:.2f} "
+            f"| {s.delta('late_ticks'):.0f} | {s.delta('time_jumps'):.0f} | {s.delta('watchdog_trips'):.0f} / "
+            f"{s.delta('command_timeouts'):.0f} | {s.delta('late_input_events'):.0f} "
+            f"| {s.delta('solver_resets'):.0f} |")
+    lines += ["", "| node | commands sent (all) | received | lost | dropped | status frames | DBC cycle asks | lost "
+              "(counter jumps) | with Fault or Stale | RSS start / end MB | RSS slope kB/min | process CPU % |",
+              "|" + "---|" * 12]
+    for s in samples:
+        cpu = (100.0 * (s.cpu[-1][1] - s.cpu[0][1]) / (s.cpu[-1][0] - s.cpu[0][0])
+               if len(s.cpu) > 1 and s.cpu[-1][0] > s.cpu[0][0] else float("nan"))
+        window = s.cpu[-1][0] - s.cpu[0][0] if len(s.cpu) > 1 else float("nan")
+        lines.append(
+            f"| {s.name} | {s.commands_sent} | {s.commands_received:.0f} "
+            f"| {s.commands_sent - s.commands_received:.0f} "
+            f"| {s.delta('dropped'):.0f} | {s.status_frames} | {window / s.status_cycle_s:.0f} "
+            f"| {sum(s.status_errors.values())} | {s.flagged_frames} "
+            f"| {s.rss_kb[0][1] / 1024 if s.rss_kb else float('nan'):.1f} / "
+            f"{s.rss_kb[-1][1] / 1024 if s.rss_kb else float('nan'):.1f} | {rss_slope_kb_per_min(s.rss_kb):.1f} "
+            f"| {cpu:.1f} |")
+    missed = {s.name: goals_met(s) for s in samples}
+    bad = {k: v for k, v in missed.items() if v}
+    lines += ["", "goals: all met" if not bad else "goals missed: " + "; ".join(f"{k}: {', '.join(v)}"
+                                                                               for k, v in bad.items())]
     return "\n".join(lines)
 
 
-def sweep(counts: tuple[int, ...] = (2, 4, 6, 8, 10, 12), seconds: float = 60.0,
-          log_dir: Path = Path("rig_logs"), realtime_priority: int = 0) -> str:
-    """How many 1 kHz brake valves this machine holds."""
-    lines = ["| brake valves at 1 kHz | mean achieved (worst node) | min achieved | missed deadlines per node-minute |",
-             "|---|---|---|---|"]
-    for n in counts:
-        res = run_soak(("brake_valve",) * n, minutes=seconds / 60.0, sample_s=5.0, log_dir=log_dir / f"sweep_{n}",
-                       quiet=True, realtime_priority=realtime_priority)
-        worst_mean = min(statistics.fmean(s.rates) / s.nominal_hz for s in res if s.rates)
-        worst_min = min(min(s.rates) / s.nominal_hz for s in res if s.rates)
-        missed = statistics.fmean((s.overruns[-1] - s.overruns[0]) for s in res if len(s.overruns) > 1)
-        lines.append(f"| {n} | {worst_mean:.2%} | {worst_min:.2%} | {missed / (seconds / 60.0):.0f} |")
+def sweep(valves: tuple[str, ...] = DEFAULT_VALVES, copies: tuple[int, ...] = (1, 2), seconds: float = 60.0,
+          log_dir: Path = Path("rig_logs/sweep"), realtime_priority: int = 50) -> str:
+    """How many copies of ``valves`` this machine holds at the soak's goals."""
+    lines = ["| valves | worst share of ticks > 1 tick behind | worst lag ms | time jumps | trips | lost frames | "
+             "status frames / DBC cycle (worst) | goals |", "|---|---|---|---|---|---|---|---|"]
+    for n in copies:
+        rig = soak_rig(valves, realtime_priority, copies=n)
+        res, where = run_soak(rig, minutes=seconds / 60.0, sample_s=5.0, log_dir=log_dir / f"x{n}", quiet=True)
+        share = max(s.delta("ticks_beyond_one_tick_lag") / max(s.delta("ticks"), 1) for s in res)
+        worst_lag = max(s.worst_lag_s for s in res)
+        jumps = sum(s.delta("time_jumps") for s in res)
+        trips = sum(s.delta("watchdog_trips") + s.delta("command_timeouts") for s in res)
+        lost = sum(sum(s.status_errors.values()) + s.commands_sent - s.commands_received for s in res)
+        ratio = min(s.status_frames * s.status_cycle_s / (s.cpu[-1][0] - s.cpu[0][0]) for s in res
+                    if len(s.cpu) > 1)
+        ok = "met" if not any(goals_met(s) for s in res) else "missed"
+        lines.append(f"| {len(res)} | {share:.3%} | {worst_lag * 1e3:.2f} | {jumps:.0f} | {trips:.0f} | {lost:.0f} "
+                     f"| {ratio:.1%} | {ok} |")
         print(lines[-1], flush=True)
-    return "\n".join(lines)
+    return f"sweep ({where}):\n" + "\n".join(lines)
 
 
 def main(argv: list[str]) -> int:
-    """``valve-emulators bench soak [--minutes M] [--valves a,b,...] [--sweep]``."""
+    """``valve-emulators bench soak [--minutes M] [--rig FILE | --valves a,b,...] [--sweep]``."""
     import argparse
 
-    p = argparse.ArgumentParser(prog="valve-emulators bench soak")
+    p = argparse.ArgumentParser(prog="valve-emulators bench soak", description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--rig", default=None, help="a rig file with a can: section (default: the six valves below)")
     p.add_argument("--valves", default=",".join(DEFAULT_VALVES), help="comma-separated valve names, one node each")
     p.add_argument("--sample", type=float, default=10.0, help="seconds between samples")
-    p.add_argument("--sweep", action="store_true", help="find how many 1 kHz brake valves the machine holds")
+    p.add_argument("--sweep", action="store_true", help="1, 2, ... copies of the valves: how many the machine holds")
+    p.add_argument("--copies", default="1,2", help="with --sweep: the copies to try (comma-separated)")
     p.add_argument("--sweep-seconds", type=float, default=60.0)
-    p.add_argument("--no-can", action="store_true", help="drive the nodes on their ROS topics, no CAN bridge")
-    p.add_argument("--realtime-priority", type=int, default=0, metavar="N",
-                   help="run every node's real-time thread SCHED_FIFO at priority N (needs CAP_SYS_NICE)")
+    p.add_argument("--realtime-priority", type=int, default=50, metavar="N",
+                   help="every node's real-time thread SCHED_FIFO at priority N (default 50, as the default rig; "
+                   "without CAP_SYS_NICE it runs SCHED_OTHER and says so); 0: SCHED_OTHER")
     args = p.parse_args(argv)
-    if args.sweep:
-        print(sweep(seconds=args.sweep_seconds, realtime_priority=args.realtime_priority))
-        return 0
     valves = tuple(v.strip() for v in args.valves.split(",") if v.strip())
-    samples = run_soak(valves, minutes=args.minutes, sample_s=args.sample, can=not args.no_can,
-                       realtime_priority=args.realtime_priority)
-    print(format_report(samples, args.minutes))
-    return 0
+    if args.sweep:
+        print(sweep(valves, tuple(int(c) for c in args.copies.split(",")), seconds=args.sweep_seconds,
+                    realtime_priority=args.realtime_priority))
+        return 0
+    rig = load_rig(args.rig) if args.rig else soak_rig(valves, args.realtime_priority)
+    samples, where = run_soak(rig, minutes=args.minutes, sample_s=args.sample)
+    report = format_report(samples, args.minutes, where)
+    print(report)
+    return 0 if "all met" in report else 1
+
+
+__all__ = ["run_soak", "soak_rig", "sweep", "format_report", "goals_met"]

@@ -1,23 +1,36 @@
-"""The CAN bridge itself, independent of ROS.
+"""The CAN endpoint of one or more valve instances, independent of ROS.
 
 :class:`CanBridge` connects the valve instances of a
-:class:`~.mapping.BridgeConfig` to a CAN bus:
+:class:`~.mapping.BridgeConfig` to a CAN bus. It is the one CAN endpoint of
+the package: a valve node with a CAN interface hosts one for its own
+instance (the HIL path: frames straight into the model's inbox, status
+frames from its real-time outputs), ``can_bridge_node`` hosts one for the
+valves that speak only ROS topics, :mod:`.local` one for runtimes in a
+process without ROS.
 
-* receive (a python-can :class:`~can.Notifier` thread): each frame is
-  looked up by ID, checked (length, CRC, counter, ranges; see
+* receive (a python-can :class:`~can.Notifier` thread): the bus is opened
+  with filters for the command IDs only (kernel filters on SocketCAN: the
+  endpoint never wakes for the status traffic of the bus, its own
+  included); each frame is checked (length, CRC, counter, ranges; see
   :mod:`.frames`) and either dropped and counted by reason or forwarded to
-  the valve through the :class:`ValveLink` (ROS topics in the node, a
-  :class:`~valve_emulators.runtime.ValveRuntime` in :mod:`.local`). Changed
-  values go out at once, unchanged ones at most once per command cycle, and
-  at most one command per half command cycle reaches the valve: frames
-  faster than that are coalesced (the newest values are forwarded at the end
-  of the gap), so an ECU flooding the bus cannot flood the valve node;
-* transmit: each status frame is a cyclic task at the cycle time of the DBC
-  (the kernel's broadcast manager through ``send_periodic`` on SocketCAN, a
-  python-can thread elsewhere) cycling through one frame per counter value;
-  :meth:`update_status` re-encodes the frames with the newest valve outputs
-  and updates the task's data in place (once per valve publish, when every
-  signal of the frame has a new value, or at the next supervision step);
+  the valve through the :class:`ValveLink` with its receive timestamp.
+  Changed values go out at once, unchanged ones once per command cycle. A
+  link that publishes on ROS topics (``coalesce = True``) gets at most one
+  command per half command cycle (frames faster than that are coalesced, the
+  newest values forwarded at the end of the gap), so an ECU flooding the
+  bus cannot flood a valve node; a link into a runtime's inbox gets every
+  frame;
+* transmit, ``transmit="periodic"``: each status frame is a cyclic task at
+  the cycle time of the DBC (the kernel's broadcast manager through
+  ``send_periodic`` on SocketCAN, a python-can thread elsewhere) cycling
+  through one frame per counter value; :meth:`update_outputs` re-encodes the
+  frames with the newest valve outputs and replaces the task's data in place
+  when they changed on the wire. With ``align_status_s`` the task starts
+  that long after the first update, so later updates made at the same phase
+  of the cycle (a valve's real-time thread) land just before each
+  transmission. ``transmit="direct"``: every :meth:`update_outputs` sends
+  the next frame itself (its caller keeps the cycle: a valve's real-time
+  thread on a bus without a broadcast manager);
 * supervision (one thread, :meth:`supervise`): no valid command for
   ``command_timeout_s`` publishes the instance's fail-safe command (repeated
   every command cycle) and sets the status ``Fault`` bit; no valve output
@@ -48,9 +61,17 @@ OK_LEVEL, WARN_LEVEL, ERROR_LEVEL = 0, 1, 2
 
 
 class ValveLink(Protocol):
-    """Where commands go: one call per accepted frame (or fail-safe)."""
+    """Where commands go: one call per accepted frame (or fail-safe).
 
-    def publish_command(self, instance: InstanceConfig, values: Mapping[str, float]) -> None: ...
+    ``t_recv_ns`` is the frame's receive time on ``time.monotonic_ns()``
+    (the kernel timestamp where the bus gives one). A link may set
+    ``coalesce = False`` (default True) to receive every frame.
+    """
+
+    def publish_command(self, instance: InstanceConfig, values: Mapping[str, float], t_recv_ns: int) -> None: ...
+
+
+TRANSMIT_MODES = ("periodic", "direct")
 
 
 @dataclass
@@ -78,6 +99,7 @@ class _Status:
         self.frames_out = 0
         self.pending_since: float | None = None  # wall time of the oldest value not yet on the bus
         self.last_push_wall = 0.0
+        self.pushed: list[bytes] | None = None  # the frames the task cycles through now
 
 
 class _Instance:
@@ -159,15 +181,27 @@ class CanBridge:
         supervise_period_s: float = 0.005,
         backoff_initial_s: float = 0.1,
         backoff_max_s: float = 5.0,
+        transmit: str = "periodic",
+        align_status_s: float | None = None,
+        watch_status_ids: bool = False,
     ) -> None:
+        if transmit not in TRANSMIT_MODES:
+            raise ValueError(f"transmit must be one of {TRANSMIT_MODES}, got {transmit!r}")
         self.config = config
         self.link = link
+        self.coalesce = bool(getattr(link, "coalesce", True))
         self.interface = interface
         self.channel = channel
         self.clock = clock
         self.wallclock = wallclock
         self.supervise_period_s = supervise_period_s
+        self.transmit = transmit
+        self.align_status_s = align_status_s
+        #: also receive the status IDs, to count frames with our status IDs from other nodes (ID conflicts);
+        #: off by default: the endpoint then never wakes for status traffic
+        self.watch_status_ids = watch_status_ids
         kwargs = dict(bus_kwargs or {})
+        kwargs.setdefault("can_filters", self.receive_filters())
         if open_bus is None:
             def open_bus() -> can.BusABC:
                 return busmod.open_python_can_bus(interface, channel, **kwargs)
@@ -187,6 +221,7 @@ class CanBridge:
         self._by_status: dict[tuple[int, bool], _Status] = {
             (st.frame.frame_id, st.frame.is_extended): st for i in self.instances for st in i.statuses}
         self._notifier: can.Notifier | None = None
+        self._bus: can.BusABC | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         # statistics
@@ -196,8 +231,17 @@ class CanBridge:
         self.error_frames = 0
         self._rx_latency: deque[float] = deque(maxlen=20000)
         self._tx_latency: deque[float] = deque(maxlen=20000)
+        self._status_age: deque[float] = deque(maxlen=20000)
         self._reported_drops = 0
         self.started_wall = wallclock()
+
+    def receive_filters(self) -> list[dict[str, Any]]:
+        """python-can ``can_filters`` for what this endpoint must hear (kernel filters on SocketCAN)."""
+        frames = [i.command for i in self.config.instances]
+        if self.watch_status_ids:
+            frames += [f for i in self.config.instances for f in i.statuses]
+        return [{"can_id": f.frame_id, "can_mask": 0x1FFFFFFF if f.is_extended else 0x7FF,
+                 "extended": f.is_extended} for f in frames]
 
     # -- lifecycle -------------------------------------------------------------------
     def start(self) -> None:
@@ -224,17 +268,31 @@ class CanBridge:
                 self.supervisor.report_fault(exc)
 
     def _on_up(self, bus: can.BusABC) -> None:
-        with self._tx_lock:
-            for inst in self.instances:
-                for st in inst.statuses:
-                    with self._lock:
-                        frames = st.encoder.frames()
-                        st.dirty = False
-                    msgs = [self._message(st.frame, d) for d in frames]
-                    st.task = bus.send_periodic(msgs, st.frame.cycle_s)
+        self._bus = bus
+        if self.transmit == "periodic" and self.align_status_s is None:
+            with self._tx_lock:
+                for inst in self.instances:
+                    for st in inst.statuses:
+                        self._start_task(bus, st)
+        if hasattr(bus, "set_inline_receiver"):  # in-process bus: frames are checked in the sender's thread
+            bus.set_inline_receiver(self.on_message)
+        # (on the in-process bus the notifier gets only what plain python-can VirtualBus senders queue)
         self._notifier = can.Notifier(bus, [_Listener(self)], timeout=0.1)
 
+    def _start_task(self, bus: can.BusABC, st: _Status) -> None:
+        """The cyclic task of ``st`` with its newest frames (under the transmit lock)."""
+        with self._lock:
+            frames = st.encoder.frames()
+            st.dirty = False
+        st.task = bus.send_periodic([self._message(st.frame, d) for d in frames], st.frame.cycle_s)
+        st.pushed = frames
+        st.pushes += 1
+        st.last_push_wall = self.wallclock()
+
     def _on_down(self) -> None:
+        bus, self._bus = self._bus, None
+        if bus is not None and hasattr(bus, "set_inline_receiver"):
+            bus.set_inline_receiver(None)
         notifier, self._notifier = self._notifier, None
         if notifier is not None:
             notifier.stop(timeout=1.0)
@@ -253,6 +311,7 @@ class CanBridge:
                         if thread is not None and thread is not threading.current_thread():
                             thread.join(timeout=1.0)
                     st.dirty = True
+                    st.pushed = None
 
     @staticmethod
     def _message(frame: FrameConfig, data: bytes) -> can.Message:
@@ -265,11 +324,12 @@ class CanBridge:
             self.error_frames += 1
             self.supervisor.on_error_frame(msg)
             return
+        t_recv_ns = self._receive_ns(msg)
         key = (msg.arbitration_id, msg.is_extended_id)
         inst = self._by_command.get(key)
         if inst is None:
             st = self._by_status.get(key)
-            if st is not None and not msg.is_rx:
+            if st is not None and not msg.is_rx:  # (watch_status_ids) our own status frame looped back
                 self._own_status(st, msg)
                 return
             reason = ID_CONFLICT if st is not None else UNKNOWN_ID
@@ -297,16 +357,24 @@ class CanBridge:
                 for st in inst.statuses:
                     st.encoder.set_flag(FAULT, False)
                     st.dirty = True
-            if now - inst.last_forward < inst.min_forward_s:
+            if self.coalesce and now - inst.last_forward < inst.min_forward_s:
                 inst.held.update(values)  # flushed by the next frame or supervision step after the gap
                 inst.coalesced += 1
                 out = {}
             else:
                 out = self._to_forward(inst, {**inst.held, **values}, now)
         if out:
-            self.link.publish_command(inst.config, out)
+            self.link.publish_command(inst.config, out, t_recv_ns)
         if msg.timestamp:
             self._rx_latency.append(self.wallclock() - msg.timestamp)
+
+    def _receive_ns(self, msg: can.Message) -> int:
+        """The frame's receive instant on ``time.monotonic_ns()`` (from its bus timestamp, wall clock)."""
+        now = time.monotonic_ns()
+        if not msg.timestamp:
+            return now
+        age = self.wallclock() - msg.timestamp
+        return now - int(age * 1e9) if 0.0 <= age < 10.0 else now
 
     @staticmethod
     def _to_forward(inst: _Instance, values: Mapping[str, float], now: float) -> dict[str, float]:
@@ -336,6 +404,8 @@ class CanBridge:
         inst = self._by_ns[namespace]
         st = inst.by_topic[topic]
         push = False
+        if self.clock() < inst.down_until:
+            return  # in flight from a process reported dead: must not clear Stale
         with self._lock:
             if st.pending_since is None:
                 st.pending_since = self.wallclock()
@@ -369,12 +439,18 @@ class CanBridge:
                 self._push(st)
         return True
 
-    def update_outputs(self, namespace: str, values: Mapping[str, float]) -> None:
-        """Several outputs of one valve at once (one push per frame)."""
+    def update_outputs(self, namespace: str, values: Mapping[str, float], age_s: float | None = None) -> None:
+        """Several outputs of one valve at once (one push per frame).
+
+        ``age_s``: how old the values are (wall time now minus the wall instant
+        of the model time they describe), for the ``status_age`` statistics.
+        """
         inst = self._by_ns[namespace]
         touched = []
         if self.clock() < inst.down_until:
             return
+        if age_s is not None:
+            self._status_age.append(age_s)
         with self._lock:
             wall = self.wallclock()
             for topic, value in values.items():
@@ -400,19 +476,49 @@ class CanBridge:
             inst.set_stale(False)
 
     def _push(self, st: _Status) -> None:
+        """The newest values of ``st`` onto the bus (periodic: into its task, if they changed)."""
         with self._tx_lock:
+            if self.transmit == "direct":
+                bus = self._bus
+                if bus is None:
+                    return
+                with self._lock:
+                    data = st.encoder.next_frame()
+                    st.dirty = False
+                try:
+                    bus.send(self._message(st.frame, data))
+                except Exception as exc:
+                    st.dirty = True
+                    self.supervisor.report_fault(exc)
+                    return
+                st.pushes += 1
+                st.frames_out += 1
+                st.last_push_wall = self.wallclock()
+                return
+            if st.task is None:
+                bus = self._bus
+                if bus is None or self.align_status_s is None:
+                    return
+                if self.align_status_s > 0.0:
+                    time.sleep(self.align_status_s)  # once per connection: the cycle's phase
+                try:
+                    self._start_task(bus, st)
+                except Exception as exc:
+                    st.dirty = True
+                    self.supervisor.report_fault(exc)
+                return
             with self._lock:
                 frames = st.encoder.frames()
                 st.dirty = False
-            task = st.task
-            if task is None:
-                return
+            if frames is st.pushed:
+                return  # the same bytes on the wire: the task already sends them
             try:
-                task.modify_data([self._message(st.frame, d) for d in frames])
+                st.task.modify_data([self._message(st.frame, d) for d in frames])
             except Exception as exc:
                 st.dirty = True
                 self.supervisor.report_fault(exc)
                 return
+            st.pushed = frames
             st.pushes += 1
             st.last_push_wall = self.wallclock()
 
@@ -443,13 +549,14 @@ class CanBridge:
                     failsafe.append(inst)
                 if not inst.stale and now - inst.last_output > cfg.output_timeout_s:
                     inst.set_stale(True)
+        now_ns = time.monotonic_ns()
         for inst, out in held:
             if out:
-                self.link.publish_command(inst.config, out)
+                self.link.publish_command(inst.config, out, now_ns)
         for inst in failsafe:
             if inst.config.fail_safe:
-                self.link.publish_command(inst.config, inst.config.fail_safe)
-        if self.supervisor.connected:
+                self.link.publish_command(inst.config, inst.config.fail_safe, now_ns)
+        if self.supervisor.connected and self.transmit == "periodic":  # direct: the caller's cycle sends
             for inst in self.instances:
                 for st in inst.statuses:
                     if st.dirty:
@@ -481,8 +588,10 @@ class CanBridge:
         counters = self.counters()
         rx = np.array(self._rx_latency) if self._rx_latency else None
         tx = np.array(self._tx_latency) if self._tx_latency else None
+        age = np.array(self._status_age) if self._status_age else None
         self._rx_latency.clear()
         self._tx_latency.clear()
+        self._status_age.clear()
         total_drops = sum(counters["drops"].values())
         new_drops = total_drops - self._reported_drops
         self._reported_drops = total_drops
@@ -507,18 +616,24 @@ class CanBridge:
             "failed_open_attempts": sup["failed_open_attempts"],
             "last_error": sup["last_error"],
             "error_frames": counters["error_frames"],
+            "transmit": self.transmit,
+            "receive_filters": ", ".join(f"0x{f['can_id']:X}" for f in self.receive_filters()),
         }
         for name, n in sorted(sup["error_frames"].items()):
             values[f"error_frames.{name}"] = n
         for label, n in sorted(counters["frames_in"].items()):
             values[f"frames_in.{label}"] = n
+        measured_out = self.transmit == "direct" or self.watch_status_ids
         for label, n in sorted(counters["frames_out"].items()):
-            values[f"frames_out.{label}"] = n
+            if measured_out:  # periodic without watching: the task sends, nothing here counts it
+                values[f"frames_out.{label}"] = n
+        for label, n in sorted(counters["pushes"].items()):
+            values[f"status_updates.{label}"] = n
         for reason in DROP_REASONS:
             values[f"dropped.{reason}"] = counters["drops"][reason]
         for label, n in sorted(counters["unknown_ids"].items(), key=lambda kv: -kv[1])[:8]:
             values[f"unknown_id.{label}"] = n
-        for name, arr in (("command_latency", rx), ("status_latency", tx)):
+        for name, arr in (("command_latency", rx), ("status_latency", tx), ("status_age", age)):
             if arr is not None:
                 p50, p99 = np.percentile(arr, [50, 99]) * 1e6
                 values[f"{name}_p50_us"] = p50
@@ -552,7 +667,9 @@ class CanBridge:
             for reason, n in sorted(inst.drops.items()):
                 ivalues[f"dropped.{reason}"] = n
             for st in inst.statuses:
-                ivalues[f"frames_out.{st.frame.label}"] = st.frames_out
+                if measured_out:
+                    ivalues[f"frames_out.{st.frame.label}"] = st.frames_out
+                ivalues[f"status_updates.{st.frame.label}"] = st.pushes
                 for topic, n in sorted(st.encoder.saturated.items()):
                     ivalues[f"saturated.{topic}"] = n
             if any(inst.drops.values()) and ilevel == OK_LEVEL:

@@ -13,6 +13,7 @@ owner calls it periodically from one thread, so no step here ever blocks.
 from __future__ import annotations
 
 import errno
+import queue
 import threading
 import time
 from collections.abc import Callable
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+from can.interfaces.virtual import VirtualBus
 
 # Bus states (a string each, as /diagnostics carries them)
 CONNECTING = "connecting"
@@ -97,15 +99,96 @@ def sysfs_link_probe(channel: str, root: str = "/sys/class/net") -> Callable[[],
     return probe
 
 
-def open_python_can_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
-    """``can.Bus`` with what the bridge needs: its own frames visible on receive.
+class FilteredVirtualBus(VirtualBus):
+    """python-can's virtual bus, with receive filters applied where the frame is sent.
 
-    On SocketCAN the raw socket already sees the frames the broadcast
-    manager sends (local loopback to other sockets). On other interfaces
-    (``virtual``) the bus must echo its own frames for the frames-out count.
+    Like SocketCAN's kernel filters: a frame is copied only into the queues
+    of the buses whose ``can_filters`` accept it, so a valve's receive thread
+    never wakes for the status traffic of the bus. python-can's own
+    ``VirtualBus.send`` deep-copies every frame into every queue of the
+    channel and each receiver's thread drops what its filters reject: with
+    six valves and an ECU on one channel, about 4000 status frames/s became
+    24 000 copies and wake-ups/s, all under one GIL. It is a subclass on the
+    same channels, so plain ``VirtualBus`` instances on the channel work
+    with it (they receive everything, as before).
     """
-    if interface != "socketcan":
-        kwargs.setdefault("receive_own_messages", True)
+
+    def __init__(self, channel: Any = "channel-0", **kwargs: Any) -> None:
+        super().__init__(channel=channel, **kwargs)
+        self._inline: Any = None
+        self.inline_errors = 0
+        self.last_timestamp = 0.0  # of the newest frame this bus sent
+        with _receivers_lock:
+            _receivers[id(self.queue)] = self
+
+    def set_inline_receiver(self, callback: Any) -> None:
+        """Hand accepted frames to ``callback(msg)`` in the sender's thread instead of queueing them.
+
+        In one process a receive thread only adds a wake-up and a wait for
+        the GIL to every frame; the receiver's own checks then run where the
+        frame is sent (as a kernel delivers into a socket), so a command frame
+        reaches a valve's inbox within microseconds of its send. An exception
+        in ``callback`` is counted (``inline_errors``), never the sender's.
+        None: back to the queue (``recv``).
+        """
+        self._inline = callback
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        data = bytes(msg.data)
+        lost = False
+        deliveries = []
+        for bus_queue in list(self.channel):
+            own = bus_queue is self.queue
+            if own and not self.receive_own_messages:
+                continue
+            rx = _receivers.get(id(bus_queue))
+            if rx is not None and not rx._matches_filters(msg):
+                continue
+            deliveries.append((bus_queue, rx, own))
+        # the instant the frame is on the bus: taken as late as possible, just before it is delivered
+        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
+        self.last_timestamp = timestamp
+        for bus_queue, rx, own in deliveries:
+            copy = can.Message(timestamp=timestamp, arbitration_id=msg.arbitration_id,
+                               is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                               is_error_frame=msg.is_error_frame, channel=self.channel_id, dlc=msg.dlc, data=data,
+                               is_fd=msg.is_fd, is_rx=not own, bitrate_switch=msg.bitrate_switch,
+                               error_state_indicator=msg.error_state_indicator)
+            inline = rx._inline if rx is not None else None
+            if inline is not None:
+                try:
+                    inline(copy)
+                except Exception:  # the receiver's fault, not the sender's
+                    rx.inline_errors += 1
+                continue
+            try:
+                bus_queue.put(copy, block=True, timeout=timeout)
+            except queue.Full:
+                lost = True
+        if lost:
+            raise can.CanOperationError("Could not send message to one or more recipients")
+
+    def shutdown(self) -> None:
+        with _receivers_lock:
+            _receivers.pop(id(self.queue), None)
+        super().shutdown()
+
+
+_receivers: dict[int, FilteredVirtualBus] = {}
+_receivers_lock = threading.Lock()
+
+
+def open_python_can_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
+    """``can.Bus(interface, channel, **kwargs)``; ``can_filters`` act before the receive thread wakes.
+
+    On SocketCAN they are kernel filters: a raw socket never sees what they
+    leave out (the status frames of the bus, the broadcast manager's own
+    ones included). On ``virtual`` the bus is a :class:`FilteredVirtualBus`,
+    which applies them where a frame is sent.
+    """
+    if interface == "virtual":
+        return FilteredVirtualBus(channel=channel, **kwargs)
     return can.Bus(interface=interface, channel=channel, **kwargs)
 
 

@@ -179,6 +179,13 @@ class E2EProfile:
         self._counter_of = {p: c for c, p in enumerate(self._counter_patterns)}
         if self._counter_mask & (0xFF << (8 * self.crc_index)):
             raise E2EConfigError(f"{message.name}: counter and CRC signals overlap")
+        # A CRC is affine over GF(2) for a fixed length: crc(a ^ b) = crc(a) ^ crc(b) ^ crc(0). So the
+        # frame with counter c has the CRC of the frame with counter 0, xor a constant per c; this
+        # makes the whole counter sequence of a status frame one CRC instead of counter_modulo.
+        zero = bytearray(self.length)
+        crc_zero = self.crc_of(zero)
+        self._crc_delta = [self.crc_of(self._counter_patterns[c].to_bytes(self.length, "little")) ^ crc_zero
+                           for c in range(self.counter_modulo)]
 
     # -- layout helpers -----------------------------------------------------------
     def _signal(self, name: str) -> Any:
@@ -207,6 +214,22 @@ class E2EProfile:
         data[:] = value.to_bytes(n, "little")
         data[self.crc_index] = self.crc_of(data)
         return data
+
+    def protect_sequence(self, data: bytes | bytearray) -> list[bytes]:
+        """``data`` protected with every counter value 0 .. modulo-1 (what a cyclic sender cycles through)."""
+        n = len(data)
+        base = int.from_bytes(data, "little") & ~self._counter_mask
+        if type(self).crc_of is not E2EProfile.crc_of or n != self.length:  # a profile with its own CRC
+            return [bytes(self.protect(bytearray(data), c)) for c in range(self.counter_modulo)]
+        first = bytearray(base.to_bytes(n, "little"))
+        i = self.crc_index
+        crc0 = self.crc_of(first)
+        out = []
+        for c in range(self.counter_modulo):
+            frame = bytearray((base | self._counter_patterns[c]).to_bytes(n, "little"))
+            frame[i] = crc0 ^ self._crc_delta[c]
+            out.append(bytes(frame))
+        return out
 
     def check_crc(self, data: bytes | bytearray) -> bool:
         return data[self.crc_index] == self.crc_of(data)

@@ -131,11 +131,13 @@ class EcuEmulator:
     """
 
     def __init__(self, bus: can.BusABC, config: BridgeConfig | None = None, *,
-                 namespaces: list[str] | None = None, history: int = 0) -> None:
+                 namespaces: list[str] | None = None, history: int = 0, record: bool = False) -> None:
         self.bus = bus
         self.config = (config or load_mapping()).select(namespaces)
         self._lock = threading.Lock()
         self.encoders: dict[str, FrameEncoder] = {}
+        self._names: dict[str, str] = {}
+        self._instances: dict[str, InstanceConfig] = {}
         self._decoders: dict[tuple[int, bool], tuple[str, FrameDecoder]] = {}
         self.stats: dict[str, EcuStats] = {}
         self._latest: dict[str, StatusReading] = {}
@@ -151,6 +153,16 @@ class EcuEmulator:
             self.history[inst.namespace] = []
         self.bus_errors = 0
         self.send_errors = 0
+        #: with ``record``: per instance, every command frame sent as (wall time just before the send, bytes)
+        #: and every valid status frame as (bus timestamp, values); :meth:`clear_records` starts afresh
+        self.record = record
+        self.sent_log: dict[str, list[tuple[float, bytes]]] = {ns: [] for ns in self.encoders}
+        self.status_log: dict[str, list[tuple[float, dict[str, float]]]] = {ns: [] for ns in self.encoders}
+        self._scripts: dict[str, Callable[[float], Mapping[str, float]]] = {}
+        self._scripts_t0 = 0.0
+        if hasattr(bus, "set_inline_receiver"):  # in-process bus: frames are checked in the sender's thread
+            bus.set_inline_receiver(self._on_message)
+        # (on the in-process bus the notifier gets only what plain python-can VirtualBus senders queue)
         self._notifier = can.Notifier(bus, [_EcuListener(self)], timeout=0.1)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -162,8 +174,15 @@ class EcuEmulator:
         """Set command values of one instance (sent with the next frame)."""
         self.set_values(namespace, values)
 
+    def _ns(self, namespace: str) -> str:
+        """The instance namespace ``namespace`` names (``front/`` -> ``/front``), looked up once."""
+        ns = self._names.get(namespace)
+        if ns is None:
+            ns = self._names[namespace] = self.config.instance(namespace).namespace
+        return ns
+
     def set_values(self, namespace: str, values: Mapping[str, float]) -> None:
-        enc = self.encoders[self.config.instance(namespace).namespace]
+        enc = self.encoders[self._ns(namespace)]
         unknown = sorted(set(values) - set(enc.topics))
         if unknown:
             raise KeyError(f"{namespace}: no command signals {unknown}; valid: {enc.topics}")
@@ -173,11 +192,11 @@ class EcuEmulator:
 
     def command(self, namespace: str) -> dict[str, float]:
         with self._lock:
-            return dict(self.encoders[self.config.instance(namespace).namespace].values)
+            return dict(self.encoders[self._ns(namespace)].values)
 
     def frame(self, namespace: str) -> can.Message:
         """The next command frame of ``namespace`` (counter advanced), not sent."""
-        inst = self.config.instance(namespace)
+        inst = self._instances.get(namespace) or self._instances.setdefault(namespace, self.config.instance(namespace))
         with self._lock:
             data = self.encoders[inst.namespace].next_frame()
         return can.Message(arbitration_id=inst.command.frame_id, is_extended_id=inst.command.is_extended,
@@ -185,9 +204,23 @@ class EcuEmulator:
 
     def send_once(self, namespace: str) -> can.Message:
         msg = self.frame(namespace)
+        ns = self._ns(namespace)
+        t = time.time()
         self.bus.send(msg)
-        self.stats[self.config.instance(namespace).namespace].commands_sent += 1
+        if self.record:  # the bus's own timestamp of the frame where it has one (the in-process bus)
+            self.sent_log[ns].append((getattr(self.bus, "last_timestamp", 0.0) or t, bytes(msg.data)))
+        self.stats[ns].commands_sent += 1
         return msg
+
+    def drive(self, scripts: Mapping[str, Callable[[float], Mapping[str, float]]], t0: float | None = None) -> None:
+        """Per instance, ``script(t)`` (``t`` s since ``t0``, default now) sets the values of every frame it sends."""
+        self._scripts_t0 = time.monotonic() if t0 is None else t0
+        self._scripts = {self._ns(ns): f for ns, f in scripts.items()}
+
+    def clear_records(self) -> None:
+        with self._lock:
+            for log in (*self.sent_log.values(), *self.status_log.values()):
+                log.clear()
 
     def start(self, profile: Profile | None = None, rate_scale: float = 1.0) -> None:
         """Send every instance's command at its cycle time (``rate_scale`` x faster)."""
@@ -207,6 +240,8 @@ class EcuEmulator:
 
     def close(self) -> None:
         self.stop()
+        if hasattr(self.bus, "set_inline_receiver"):
+            self.bus.set_inline_receiver(None)
         self._notifier.stop(timeout=1.0)
 
     def _run(self, rate_scale: float) -> None:
@@ -220,6 +255,9 @@ class EcuEmulator:
                     self.set_values(ns, values)
             for k, inst in enumerate(insts):
                 if now >= nxt[k]:
+                    script = self._scripts.get(inst.namespace)
+                    if script is not None:  # the newest values of this instance's script, as the frame goes out
+                        self.set_values(inst.namespace, script(now - self._scripts_t0))
                     try:
                         self.send_once(inst.namespace)
                     except (can.CanError, OSError):
@@ -254,6 +292,8 @@ class EcuEmulator:
         with self._lock:
             stats.status_frames += 1
             self._latest[ns] = reading
+            if self.record:
+                self.status_log[ns].append((msg.timestamp, reading.values))
             if self._history_len:
                 hist = self.history[ns]
                 hist.append(reading)
@@ -263,7 +303,7 @@ class EcuEmulator:
 
     def latest(self, namespace: str) -> StatusReading | None:
         with self._lock:
-            return self._latest.get(self.config.instance(namespace).namespace)
+            return self._latest.get(self._ns(namespace))
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float, interval: float = 0.01) -> bool:
         deadline = time.monotonic() + timeout

@@ -26,6 +26,62 @@ DROP_REASONS = (UNKNOWN_ID, NOT_DATA_FRAME, WRONG_LENGTH, BAD_CRC, REPEATED_COUN
                 ID_CONFLICT)
 
 
+class _Layout:
+    """Raw integer packing of a frame's signals without cantools in the loop.
+
+    For frames whose signals are all little-endian integers (every frame of
+    the shipped DBC) this packs and unpacks with one ``int`` of the frame
+    bytes, 3-4x faster than ``cantools`` (which it reproduces bit for bit,
+    rounding included: ``test_can_dbc``); other frames go through cantools.
+    """
+
+    def __init__(self, message: Any) -> None:
+        self.length = message.length
+        self.fields: list[tuple[str, int, int, bool, float, float]] = []
+        self.fast = not getattr(message, "is_multiplexed", lambda: False)()
+        for sig in message.signals:
+            if sig.byte_order != "little_endian" or sig.is_float or sig.multiplexer_ids:
+                self.fast = False
+            self.fields.append((sig.name, sig.start, sig.length, sig.is_signed, float(sig.scale), float(sig.offset)))
+        self._message = message
+
+    def encode(self, physical: Mapping[str, float], raw: Mapping[str, int]) -> bytes:
+        """Frame bytes: ``physical`` values scaled (cantools' rounding), ``raw`` ones as they are."""
+        if not self.fast:
+            values: dict[str, Any] = dict(physical)
+            scaled = self._message.encode({**values, **{k: 0 for k in raw}}, scaling=True, strict=False,
+                                          padding=False)
+            return self._merge_raw(bytes(scaled), raw)
+        word = 0
+        for name, start, length, _signed, scale, offset in self.fields:
+            if name in raw:
+                r = int(raw[name])
+            else:
+                r = round((physical.get(name, 0.0) - offset) / scale)
+            word |= (r & ((1 << length) - 1)) << start
+        return word.to_bytes(self.length, "little")
+
+    def _merge_raw(self, data: bytes, raw: Mapping[str, int]) -> bytes:
+        word = int.from_bytes(data, "little")
+        for name, start, length, _signed, _scale, _offset in self.fields:
+            if name in raw:
+                mask = ((1 << length) - 1) << start
+                word = (word & ~mask) | ((int(raw[name]) << start) & mask)
+        return word.to_bytes(self.length, "little")
+
+    def decode_raw(self, data: bytes | bytearray) -> dict[str, int]:
+        if not self.fast:
+            return dict(self._message.decode(bytes(data), decode_choices=False, scaling=False))
+        word = int.from_bytes(data, "little")
+        out = {}
+        for name, start, length, signed, _scale, _offset in self.fields:
+            r = (word >> start) & ((1 << length) - 1)
+            if signed and r >> (length - 1):
+                r -= 1 << length
+            out[name] = r
+        return out
+
+
 class FrameDecoder:
     """Check length, CRC, counter and ranges; decode to ``{topic: value}``."""
 
@@ -34,6 +90,7 @@ class FrameDecoder:
         self.profile = frame.profile
         self.counter = frame.profile.new_counter_check()
         self._message = frame.message
+        self._layout = _Layout(frame.message)
         self._specs = frame.signals
         self._flags = [s.name for s in frame.message.signals if s.name in FLAG_SIGNALS]
         self.last_counter: int | None = None
@@ -57,7 +114,7 @@ class FrameDecoder:
         if reason is not None:
             return None, reason
         self.last_counter = counter
-        raw = self._message.decode(bytes(data), decode_choices=False, scaling=False)
+        raw = self._layout.decode_raw(data)
         values: dict[str, float] = {}
         for spec in self._specs:
             r = raw[spec.name]
@@ -85,6 +142,7 @@ class FrameEncoder:
         self.frame = frame
         self.profile = frame.profile
         self._message = frame.message
+        self._layout = _Layout(frame.message)
         self._specs = {s.topic: s for s in frame.signals}
         self.values: dict[str, float] = {t: s.clip(0.0) for t, s in self._specs.items()}
         if initial:
@@ -95,6 +153,9 @@ class FrameEncoder:
         self.rejected: dict[str, int] = {}
         self._zero_e2e = {frame.profile.counter_signal: 0, frame.profile.crc_signal: 0}
         self._counter = 0  # for single-frame senders (next_frame)
+        self._payload: bytes | None = None  # cached until a value or flag changes
+        self._frames: list[bytes] | None = None
+        self._frames_of = b""
 
     @property
     def topics(self) -> list[str]:
@@ -110,27 +171,37 @@ class FrameEncoder:
         clipped = spec.clip(value)
         if clipped != value:
             self.saturated[topic] = self.saturated.get(topic, 0) + 1
-        self.values[topic] = clipped
+        if self.values[topic] != clipped:
+            self.values[topic] = clipped
+            self._payload = None
         return True
 
     def set_flag(self, name: str, on: bool) -> None:
-        if name in self.flags:
+        if name in self.flags and self.flags[name] != (1 if on else 0):
             self.flags[name] = 1 if on else 0
+            self._payload = None
 
     def payload(self) -> bytearray:
         """The frame bytes with counter 0 and no CRC yet."""
-        physical: dict[str, Any] = {spec.name: self.values[t] for t, spec in self._specs.items()}
-        physical.update(self.flags)
-        physical.update(self._zero_e2e)
-        return bytearray(self._message.encode(physical, scaling=True, strict=False, padding=False))
+        if self._payload is None:
+            physical = {spec.name: self.values[t] for t, spec in self._specs.items()}
+            payload = self._layout.encode(physical, {**self.flags, **self._zero_e2e})
+            if self._frames is not None and payload != self._frames_of:
+                self._frames = None  # the values changed on the wire (not only below one bit)
+            self._payload = payload
+        return bytearray(self._payload)
 
     def frames(self) -> list[bytes]:
-        """One protected frame per counter value 0 .. modulo-1."""
-        base = self.payload()
-        out = []
-        for c in range(self.profile.counter_modulo):
-            out.append(bytes(self.profile.protect(bytearray(base), c)))
-        return out
+        """One protected frame per counter value 0 .. modulo-1 (cached while the payload is the same)."""
+        payload = bytes(self.payload())
+        if self._frames is None:
+            self._frames = self.profile.protect_sequence(payload)
+            self._frames_of = payload
+        return self._frames
+
+    def frames_changed(self, since: list[bytes] | None) -> bool:
+        """True if :meth:`frames` differs from ``since`` (an earlier result of it)."""
+        return self.frames() is not since
 
     def next_frame(self) -> bytes:
         """A single protected frame with the next counter (for senders that send each frame themselves)."""

@@ -1,16 +1,24 @@
-"""The bridge without ROS: valve runtimes in this process on a CAN bus.
+"""Valve runtimes on a CAN bus without a ROS hop: the HIL path, and the bridge without ROS.
 
-:class:`LocalRig` runs a :class:`~valve_emulators.runtime.ValveRuntime` for
-every instance of the mapping whose valve is registered, and a
-:class:`~.bridge.CanBridge` between them and the bus. Commands arrive over
-CAN exactly as with the ROS node; only the hop bridge <-> valve is a
-function call instead of a topic. ``valve-emulators ecu --local`` and the
-demo use it; on the python-can ``virtual`` interface it needs no kernel CAN
-at all (the ECU must then be in the same process).
+:func:`connect_runtime` joins one :class:`~valve_emulators.runtime.ValveRuntime`
+to one instance of a :class:`~.bridge.CanBridge` endpoint: accepted command
+frames go straight into the runtime's inbox with their receive timestamps
+(the edge lands inside the tick it arrived in), and every status frame is
+updated from the runtime's real-time thread once per status cycle, on grid
+ticks, so its data is the newest tick's. A valve node with a CAN interface
+does exactly this for its own instance (:mod:`valve_emulators.nodes.valve_node`).
+
+:class:`LocalRig` runs a runtime for every instance of a mapping whose valve
+is registered, and one endpoint between them and the bus, without ROS:
+``valve-emulators ecu --local`` and the tests use it; on the python-can
+``virtual`` interface it needs no kernel CAN at all (the ECU must then be in
+the same process).
 """
 
 from __future__ import annotations
 
+import math
+import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -22,41 +30,75 @@ from .mapping import load as load_mapping
 
 
 class RuntimeLink:
-    """:class:`~.bridge.ValveLink` onto in-process runtimes, by namespace."""
+    """:class:`~.bridge.ValveLink` into in-process runtimes, by namespace: every frame, at its receive time."""
+
+    coalesce = False
 
     def __init__(self, runtimes: Mapping[str, ValveRuntime]) -> None:
         self.runtimes = dict(runtimes)
         self.rejected: dict[str, str] = {}
 
-    def publish_command(self, instance: InstanceConfig, values: Mapping[str, float]) -> None:
+    def publish_command(self, instance: InstanceConfig, values: Mapping[str, float], t_recv_ns: int) -> None:
         rt = self.runtimes.get(instance.namespace)
         if rt is None:
             return
         for name, value in values.items():
-            reason = rt.submit(name, value)
+            reason = rt.submit_ns(name, value, t_recv_ns)
             if reason is not None:
                 self.rejected[instance.namespace] = reason
 
-    def attach(self, bridge: CanBridge) -> None:
-        """Route every runtime's published outputs to the bridge's status frames."""
-        for inst in bridge.config.instances:
-            rt = self.runtimes.get(inst.namespace)
-            if rt is None:
-                continue
-            names = rt.model.output_names()
-            wanted = [(i, n) for i, n in enumerate(names) if n in set(inst.status_topics)]
-            missing = sorted(set(inst.status_topics) - set(names))
-            if missing:
-                raise ValueError(f"{inst.namespace}: the {inst.valve} model has no outputs {missing}")
 
-            def on_publish(t: float, y: Any, ns: str = inst.namespace, wanted: list = wanted) -> None:
-                bridge.update_outputs(ns, {n: float(y[i]) for i, n in wanted})
+def transmit_mode(interface: str) -> str:
+    """``periodic`` where the kernel's broadcast manager sends (SocketCAN), else ``direct``.
 
-            rt.on_publish = on_publish
+    Without a broadcast manager a cyclic task is a Python thread; the
+    runtime's real-time thread, which updates the frame every cycle anyway,
+    sends it itself instead (one thread fewer, the data never older than the
+    newest tick).
+    """
+    return "periodic" if interface == "socketcan" else "direct"
+
+
+def status_alignment_s(rate_hz: float) -> float:
+    """Start the broadcast manager's cycle one tick after the first update (see :class:`~.bridge.CanBridge`)."""
+    return 1.0 / rate_hz
+
+
+def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime) -> list[str]:
+    """Status frames of ``namespace`` from ``runtime``'s real-time thread, one sink per frame.
+
+    Returns warnings (a status cycle that is not a whole number of ticks
+    drifts against the broadcast manager's cycle).
+    """
+    inst = bridge.config.instance(namespace)
+    names = runtime.model.output_names()
+    missing = sorted(set(inst.status_topics) - set(names))
+    if missing:
+        raise ValueError(f"{namespace}: the {inst.valve} model has no outputs {missing}")
+    warnings = []
+    for frame in inst.statuses:
+        topics = [s.topic for s in frame.signals]
+        index = [(names.index(t), t) for t in topics]
+        ticks = frame.cycle_s * runtime.rate_hz
+        if abs(ticks - round(ticks)) > 1e-6 or round(ticks) < 1:
+            warnings.append(f"{namespace} {frame.name}: cycle {frame.cycle_s * 1e3:g} ms is not a whole number "
+                            f"of {1e3 / runtime.rate_hz:g} ms ticks; its data will be up to a cycle older")
+
+        def sink(t: float, y: Any, ns: str = inst.namespace, index: list = index) -> None:
+            bridge.update_outputs(ns, {topic: float(y[i]) for i, topic in index},
+                                  age_s=_age(runtime, t))
+
+        runtime.add_sink(1.0 / frame.cycle_s, sink, f"CAN {frame.name}")
+    return warnings
+
+
+def _age(runtime: ValveRuntime, model_time: float) -> float:
+    age = time.monotonic() - runtime.wall_time(model_time)
+    return age if math.isfinite(age) else 0.0
 
 
 class LocalRig:
-    """Valve runtimes + a CAN bridge on one bus, in this process.
+    """Valve runtimes + one CAN endpoint on one bus, in this process.
 
     Instances whose valve is not registered (not on this branch) are left
     out and listed in :attr:`skipped`. Rates: each valve's parameter file,
@@ -95,8 +137,12 @@ class LocalRig:
                                                          publish_rate_hz=min(float(pub), float(rate)),
                                                          input_timeout_s=float(timeout))
         self.link = RuntimeLink(self.runtimes)
-        self.bridge = CanBridge(self.config, self.link, interface=interface, channel=channel, bus_kwargs=bus_kwargs)
-        self.link.attach(self.bridge)
+        fastest = max(rt.rate_hz for rt in self.runtimes.values())
+        self.bridge = CanBridge(self.config, self.link, interface=interface, channel=channel, bus_kwargs=bus_kwargs,
+                                transmit=transmit_mode(interface), align_status_s=status_alignment_s(fastest))
+        self.warnings: list[str] = []
+        for ns, rt in self.runtimes.items():
+            self.warnings += connect_runtime(self.bridge, ns, rt)
         self.interface = interface
         self.channel = channel
 

@@ -12,17 +12,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     from ..demo import SCRIPTS
 
     p = sub.add_parser("demo", help="run the valve emulators with a scripted driver, live status, CSV and PNG",
-                       description="Start each valve as its own node process, drive it with a scripted command "
-                       "profile over CAN (an ECU emulator through the CAN bridge), print a live status line, and "
-                       "write a CSV per valve and a PNG plot.")
+                       description="Start the default rig (each valve its own node and its own CAN endpoint: node "
+                       "processes on SocketCAN vcan0, or all in this process on python-can's virtual bus when there "
+                       "is no vcan0; printed at the start), drive every valve with a scripted command profile from an "
+                       "ECU emulator over CAN, print a live status line, and write a CSV per valve and a PNG plot.")
     p.add_argument("valves", nargs="*", metavar="VALVE", help=f"valves to run (default: {', '.join(SCRIPTS)})")
     p.add_argument("--out", default="valve_emulators_demo", metavar="DIR", help="output directory")
     p.add_argument("--duration", type=float, default=None, help="seconds (default: the scripts' length, ~30 s)")
     p.add_argument("--in-process", action="store_true", help="drive the runtimes directly, without ROS")
     p.add_argument("--via", choices=("can", "topics"), default="can",
-                   help="can (default): an ECU in this process sends CAN command frames through the CAN bridge "
-                   "(SocketCAN vcan0 if present, else the python-can virtual bus; printed at the start); "
+                   help="can (default): an ECU in this process sends CAN command frames to the valves' own CAN "
+                   "endpoints (SocketCAN vcan0 if present, else the python-can virtual bus; printed at the start); "
                    "topics: publish the commands on the valves' ROS topics")
+    p.add_argument("--check", nargs="?", type=float, const=0.01, default=None, metavar="SHARE",
+                   help="compare what the status frames carried with `simulate` of the recorded commands "
+                   "(each at its send instant) and fail (exit 1) if any signal's RMS difference exceeds SHARE "
+                   "of its range (default 0.01 = 1 %%); writes demo_check.md")
     p.set_defaults(func=run)
 
 
@@ -32,7 +37,12 @@ def run(args: argparse.Namespace) -> int:
     valves = args.valves or list(demo.SCRIPTS)
     try:
         files = demo.run(valves, Path(args.out), duration=args.duration, in_process=args.in_process,
-                         via=args.via)
+                         via=args.via, check_goal=args.check)
+    except demo.CheckFailedError as exc:
+        print("wrote:")
+        for f in exc.written:
+            print(f"  {f.resolve()}")
+        return fail(str(exc), 1)
     except ValueError as exc:
         return fail(str(exc))
     except RuntimeError as exc:

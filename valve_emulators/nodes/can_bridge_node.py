@@ -5,7 +5,12 @@ publishes the command topics of the valve node in the instance's namespace
 (``/<ns>/pedal_travel`` ...; ``sensor_msgs/FluidPressure`` for Pa,
 ``std_msgs/Float64`` otherwise) from the valid command frames, subscribes to
 the status topics (``/<ns>/delivery_pressure`` ...) for the status frames,
-and reports on ``/diagnostics``. All CAN logic is
+and reports on ``/diagnostics``. With ``topics:=vector`` (the default, for
+this package's valve nodes) a command frame is one ``/<ns>/commands``
+message and a valve's outputs arrive as one ``/<ns>/outputs`` message
+(``sensor_msgs/JointState``, stamped): one callback per valve sample, not one
+per scalar; ``topics:=scalar`` uses one topic per signal (valves that speak
+only those). All CAN logic is
 :class:`valve_emulators.can.bridge.CanBridge`; this node only adapts it.
 
 Parameters: ``interface`` (python-can interface, ``socketcan``; ``auto``:
@@ -27,6 +32,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -37,7 +43,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
-from sensor_msgs.msg import FluidPressure
+from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import String
 
 from ..can.bridge import CanBridge
@@ -73,6 +79,11 @@ class CanBridgeNode(Node):
         backoff_max = param("backoff_max_s", 5.0, "longest wait between reconnect attempts (s)")
         niceness = param("niceness", 0, "added to this process's nice value: > 0 lets a flooded bridge slow "
                          "down itself rather than the valve nodes on a busy CPU")
+        topics = param("topics", "vector", "vector: /<ns>/commands and /<ns>/outputs (sensor_msgs/JointState, "
+                       "this package's valve nodes); scalar: one topic per signal")
+        if topics not in ("vector", "scalar"):
+            raise MappingError(f"topics must be vector or scalar, got {topics!r}")
+        self.topics = topics
         if niceness:
             os.nice(int(niceness))
         if interface == "auto":
@@ -83,7 +94,11 @@ class CanBridgeNode(Node):
         config = config.select([ns for ns in namespaces if ns])
         self.config = config
         self._pubs: dict[tuple[str, str], tuple[Any, type]] = {}
+        self._vector_pubs: dict[str, Any] = {}
         for inst in config.instances:
+            if topics == "vector":
+                self._vector_pubs[inst.namespace] = self.create_publisher(JointState, inst.topic("commands"), 10)
+                continue
             for spec in inst.command.signals:
                 msg_type = message_type(spec.unit)
                 self._pubs[(inst.namespace, spec.topic)] = (
@@ -93,9 +108,13 @@ class CanBridgeNode(Node):
             bus_kwargs["fd"] = True
         if bitrate:
             bus_kwargs["bitrate"] = int(bitrate)
+        self._ros_minus_monotonic = self.get_clock().now().nanoseconds * 1e-9 - time.monotonic()
         self.bridge = CanBridge(config, self, interface=interface, channel=channel, bus_kwargs=bus_kwargs,
                                 backoff_max_s=float(backoff_max))
         for inst in config.instances:
+            if topics == "vector":
+                self.create_subscription(JointState, inst.topic("outputs"), self._outputs_callback(inst), 10)
+                continue
             for st in inst.statuses:
                 for spec in st.signals:
                     msg_type = message_type(spec.unit)
@@ -112,7 +131,17 @@ class CanBridgeNode(Node):
                 + ", ".join(f"{s.name} {s.label}" for s in i.statuses) for i in config.instances))
 
     # -- ValveLink ---------------------------------------------------------------------
-    def publish_command(self, instance: InstanceConfig, values: Mapping[str, float]) -> None:
+    def publish_command(self, instance: InstanceConfig, values: Mapping[str, float], t_recv_ns: int) -> None:
+        if self.topics == "vector":
+            msg = JointState()
+            # the frame's receive instant as ROS time: the valve node applies the values there
+            seconds = self._ros_minus_monotonic + t_recv_ns * 1e-9
+            msg.header.stamp.sec = int(seconds)
+            msg.header.stamp.nanosec = min(int((seconds - int(seconds)) * 1e9), 999_999_999)
+            msg.name = list(values)
+            msg.position = [float(v) for v in values.values()]
+            self._vector_pubs[instance.namespace].publish(msg)
+            return
         stamp = None
         for topic, value in values.items():
             pub, msg_type = self._pubs[(instance.namespace, topic)]
@@ -121,6 +150,16 @@ class CanBridgeNode(Node):
             pub.publish(scalar_message(msg_type, value, stamp))
 
     # -- status topics --------------------------------------------------------------------
+    def _outputs_callback(self, inst: InstanceConfig) -> Any:
+        bridge = self.bridge
+        wanted = set(inst.status_topics)
+        ns = inst.namespace
+
+        def callback(msg: JointState) -> None:
+            bridge.update_outputs(ns, {n: v for n, v in zip(msg.name, msg.position) if n in wanted})
+
+        return callback
+
     def _status_callback(self, namespace: str, topic: str, msg_type: type) -> Any:
         bridge = self.bridge
         pressure = msg_type is FluidPressure

@@ -3,14 +3,27 @@
 Topics (relative, so ``__ns:=/truck/front`` namespaces a whole valve):
 
 * one subscription per model input, named after it: ``sensor_msgs/FluidPressure``
-  for pressures (absolute Pa), ``std_msgs/Float64`` otherwise (SI);
+  for pressures (absolute Pa), ``std_msgs/Float64`` otherwise (SI); and
+  ``commands`` (``sensor_msgs/JointState``: ``name`` = input names,
+  ``position`` = their values, ``header.stamp`` = when they were received),
+  several inputs in one message;
 * one publisher per model output, same rule; FluidPressure messages are stamped
-  with the ROS time of the model instant they describe;
+  with the ROS time of the wall instant the model time stands for; and
+  ``outputs`` (``sensor_msgs/JointState``, the interface outputs in one
+  stamped message, which PlotJuggler and Foxglove plot as they are);
 * ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``) at 1 Hz.
 
-Parameters: ``rate_hz``, ``publish_rate_hz``, ``input_timeout_s`` and every
-physical parameter as ``physics.<name>`` (defaults from ``config/<valve>.yaml``,
-so ``--ros-args --params-file`` that file, or a copy, works); ``model`` selects
+With ``can_interface`` set the node is its own CAN endpoint (the HIL path):
+it opens its own python-can bus with receive filters for its command frame,
+decodes the frames in the receive thread straight into the model's inbox
+(with the frame's receive time), and updates its status frames from the
+real-time thread every status cycle (:mod:`valve_emulators.can.local`). No
+ROS topic is on that path; the topics observe it from the side.
+
+Parameters: ``rate_hz``, ``publish_rate_hz``, ``input_timeout_s``,
+``max_catch_up_s``, the ``can_*`` settings and every physical parameter as
+``physics.<name>`` (defaults from ``config/<valve>.yaml``, so
+``--ros-args --params-file`` that file, or a copy, works); ``model`` selects
 a model variant where the valve has several. Updates are validated and
 rejected with a reason. All physics and timing live in
 :class:`valve_emulators.runtime.ValveRuntime`; this class only adapts it.
@@ -19,6 +32,7 @@ rejected with a reason. All physics and timing live in
 from __future__ import annotations
 
 import math
+import os
 import sys
 import threading
 import time
@@ -27,19 +41,21 @@ from typing import Any
 
 import numpy as np
 import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
-from rclpy.time import Time
-from sensor_msgs.msg import FluidPressure
+from sensor_msgs.msg import FluidPressure, JointState
 
+from ..can.mapping import MappingError
 from ..models import create, model_class
 from ..params import PHYSICS, ParameterError, check_numeric
 from ..rig.supervisor import die_with_supervisor
-from ..runtime import ValveRuntime
+from ..runtime import DEFAULT_MAX_CATCH_UP_S, ValveRuntime
 from .messages import message_type, scalar_message
 
 _LEVELS = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus.ERROR}
@@ -51,12 +67,52 @@ _NODE_PARAMETERS = {
     "internal_publish_rate_hz": ("publish rate of the internal (non-interface) outputs (Hz); 0 = never", 0.0, 100000.0),
     "realtime_priority": ("SCHED_FIFO priority (1-99) of the real-time thread, 0 = normal scheduling; needs "
                           "CAP_SYS_NICE (root or a memlock/rtprio limit), set at start only", 0.0, 99.0),
+    "max_catch_up_s": ("a real-time thread woken this far behind the wall clock jumps model time forward "
+                       "(state held, reported) instead of catching up (s)", 0.001, 60.0),
 }
-_NODE_DEFAULTS = {"internal_publish_rate_hz": 10.0, "realtime_priority": 0.0}
+_NODE_DEFAULTS = {"internal_publish_rate_hz": 10.0, "realtime_priority": 0.0,
+                  "max_catch_up_s": DEFAULT_MAX_CATCH_UP_S}
+_CAN_PARAMETERS = {
+    # name: (description, default); set at start only
+    "can_interface": ("python-can interface of this valve's own CAN endpoint (socketcan, virtual, pcan, "
+                      "kvaser, ...; auto: socketcan if can_channel exists, else virtual); empty: no CAN here", ""),
+    "can_channel": ("python-can channel (vcan0, can0, PCAN_USBBUS1, ...)", "vcan0"),
+    "can_mapping": ("CAN mapping file (which frames this instance uses; default: config/can_bridge.yaml)", ""),
+    "can_instance": ("the mapping's instance this node is (its namespace; default: this node's namespace)", ""),
+}
+#: a commands stamp further than this from the receive time is not trusted (clocks of two machines)
+_STAMP_TRUST_S = 1.0
 
 
 def _period(rate_hz: float) -> float:
     return 1.0 / rate_hz if rate_hz > 0 else np.inf
+
+
+class _Publishers:
+    """The output publishers, each used only while something subscribes to it.
+
+    ``rclpy`` serialises and hands a message to DDS even when no reader is
+    matched; an idle node with nobody listening should cost its model only,
+    so ``on_change(any_live)`` starts and stops the node's publish sink.
+    Match counts are refreshed by the publishers' ``matched`` events (in the
+    executor) and once a second.
+    """
+
+    def __init__(self, node: Node, topics: list[tuple[str, type]], on_change: Any) -> None:
+        callbacks = PublisherEventCallbacks(matched=lambda _info: self.refresh())
+        self._on_change = on_change
+        self.pubs = [node.create_publisher(mt, name, 10, event_callbacks=callbacks) for name, mt in topics]
+        self.types = [mt for _, mt in topics]
+        self.live = [False] * len(self.pubs)
+        self._any = None
+        self.refresh()
+
+    def refresh(self) -> None:
+        self.live = [p.get_subscription_count() > 0 for p in self.pubs]
+        any_live = any(self.live)
+        if any_live != self._any:
+            self._any = any_live
+            self._on_change(any_live)
 
 
 class ValveNode(Node):
@@ -87,6 +143,9 @@ class ValveNode(Node):
             self.declare_parameter(name, float(default), ParameterDescriptor(
                 type=ParameterType.PARAMETER_DOUBLE, description=desc,
                 floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]))
+        for name, (desc, default) in _CAN_PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(
+                type=ParameterType.PARAMETER_STRING, description=desc + " (set at start only)", read_only=True))
         overrides = {}
         for pname, par in defaults.parameters.items():
             full = f"{PHYSICS}.{pname}"
@@ -109,15 +168,16 @@ class ValveNode(Node):
             rate_hz=self.get_parameter("rate_hz").value,
             publish_rate_hz=min(self.get_parameter("publish_rate_hz").value, self.get_parameter("rate_hz").value),
             input_timeout_s=self.get_parameter("input_timeout_s").value,
-            on_publish=self._publish,
             realtime_priority=int(self.get_parameter("realtime_priority").value),
+            max_catch_up_s=self.get_parameter("max_catch_up_s").value,
         )
-        self._output_pubs = []
-        for sig in model.outputs:
-            msg_type = message_type(sig.unit)
-            self._output_pubs.append((self.create_publisher(msg_type, sig.name, 10), msg_type))
         n_primary = model.primary_outputs if model.primary_outputs is not None else len(model.outputs)
         self._n_primary = n_primary
+        self._out_names = model.output_names()
+        self._pubs = _Publishers(self, [(sig.name, message_type(sig.unit)) for sig in model.outputs]
+                                 + [("outputs", JointState)], self._publishing_needed)
+        self._vector = JointState()
+        self._vector.name = self._out_names[:n_primary]
         self._internal_period = _period(self.get_parameter("internal_publish_rate_hz").value)
         self._last_internal = -np.inf
         # the real-time thread only hands samples over; this thread publishes them
@@ -132,16 +192,45 @@ class ValveNode(Node):
         for sig in model.inputs:
             msg_type = message_type(sig.unit)
             self.create_subscription(msg_type, sig.name, self._make_callback(sig.name, msg_type), 10)
+        self.create_subscription(JointState, "commands", self._on_commands, 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        # ROS time minus monotonic time, taken before the real-time thread can hand over a sample
-        # (stamps = the model instant they describe: offset + runtime.origin + model time)
+        self._cpu_mark = (time.monotonic(), _process_cpu())
+        # ROS time minus monotonic time: stamps are the ROS time of the wall instant a model time stands for
         self._ros_minus_monotonic = self.get_clock().now().nanoseconds * 1e-9 - time.monotonic()
+        self.can = None
         self.runtime.start()
+        self._start_can()
         self.get_logger().info(
             f"{model.title}: {self.runtime.rate_hz:g} Hz, inputs {model.input_names()}, "
-            f"outputs {model.output_names()}")
+            f"outputs {model.output_names()}" + (f"; CAN {self.can.describe()}" if self.can else ""))
+
+    # -- the HIL path ----------------------------------------------------------------
+    def _start_can(self) -> None:
+        interface = self.get_parameter("can_interface").value
+        if not interface:
+            return
+        from ..can.bridge import CanBridge
+        from ..can.ecu import choose_bus
+        from ..can.local import RuntimeLink, connect_runtime, status_alignment_s, transmit_mode
+        from ..can.mapping import load as load_mapping
+
+        channel = self.get_parameter("can_channel").value
+        if interface == "auto":
+            interface, chosen, why = choose_bus(channel)
+            channel = channel if interface == "socketcan" else chosen
+            self.get_logger().info(f"can_interface auto: {why}")
+        instance = self.get_parameter("can_instance").value or self.get_namespace()
+        config = load_mapping(self.get_parameter("can_mapping").value or None).select([instance])
+        ns = config.instances[0].namespace
+        bridge = CanBridge(config, RuntimeLink({ns: self.runtime}), interface=interface, channel=channel,
+                           transmit=transmit_mode(interface), align_status_s=status_alignment_s(self.runtime.rate_hz),
+                           supervise_period_s=0.01)
+        for warning in connect_runtime(bridge, ns, self.runtime):
+            self.get_logger().warn(warning)
+        bridge.start()
+        self.can = _CanEndpoint(bridge, ns)
 
     # -- topics ----------------------------------------------------------------------
     def _make_callback(self, name: str, msg_type: type) -> Any:
@@ -149,16 +238,36 @@ class ValveNode(Node):
         logger = self.get_logger()
 
         def callback(msg: Any) -> None:
-            t_recv = time.monotonic()
+            t_recv = time.monotonic_ns()
             value = msg.fluid_pressure if msg_type is FluidPressure else msg.data
-            reason = runtime.submit(name, value, t_recv)
+            reason = runtime.submit_ns(name, value, t_recv)
             if reason is not None:
                 logger.warn(f"rejected input: {reason}", throttle_duration_sec=1.0)
 
         return callback
 
+    def _on_commands(self, msg: JointState) -> None:
+        """Several inputs at once, applied at the instant the sender received them (its stamp)."""
+        now = time.monotonic_ns()
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        t = now
+        if stamp > 0.0:
+            t_stamp = int((stamp - self._ros_minus_monotonic) * 1e9)
+            if 0 <= now - t_stamp <= _STAMP_TRUST_S * 1e9:
+                t = t_stamp
+        names = self.runtime.model.input_names()
+        for name, value in zip(msg.name, msg.position):
+            reason = (f"unknown input {name!r}; valid: {names}" if name not in names
+                      else self.runtime.submit_ns(name, value, t))
+            if reason is not None:
+                self.get_logger().warn(f"rejected input on commands: {reason}", throttle_duration_sec=1.0)
+
+    def _publishing_needed(self, needed: bool) -> None:
+        """Publish samples only while something subscribes (see :class:`_Publishers`)."""
+        self.runtime.on_publish = self._publish if needed else None
+
     def _publish(self, model_time: float, outputs: np.ndarray) -> None:
-        """Called by the real-time thread: queue the sample, never block on DDS."""
+        """Called by the runtime's output thread: queue the sample, never block on DDS."""
         with self._outbox_ready:
             if len(self._outbox) == self._outbox.maxlen:
                 self.dropped_samples += 1
@@ -184,25 +293,46 @@ class ValveNode(Node):
                                         throttle_duration_sec=1.0)
 
     def _publish_sample(self, model_time: float, outputs: np.ndarray) -> None:
+        pubs = self._pubs
         n = self._n_primary
         if model_time - self._last_internal >= self._internal_period:
             n = len(outputs)
             self._last_internal = model_time
-        stamp = Time(seconds=self._ros_minus_monotonic + self.runtime.origin + model_time).to_msg()
-        for (pub, msg_type), value in zip(self._output_pubs[:n], outputs[:n]):
-            pub.publish(scalar_message(msg_type, value, stamp))
+        seconds = self._ros_minus_monotonic + self.runtime.wall_time(model_time)
+        sec = math.floor(seconds)
+        stamp = TimeMsg(sec=int(sec), nanosec=min(int((seconds - sec) * 1e9), 999_999_999))
+        live = pubs.live
+        for i in range(n):
+            if live[i]:
+                pubs.pubs[i].publish(scalar_message(pubs.types[i], outputs[i], stamp))
+        if live[-1]:
+            vec = self._vector
+            vec.header.stamp = stamp
+            vec.position = outputs[:self._n_primary].tolist()
+            pubs.pubs[-1].publish(vec)
 
     def _publish_diagnostics(self) -> None:
+        self._pubs.refresh()
         d = self.runtime.diagnostics()
         status = DiagnosticStatus()
         level, message = d.level, d.message
         values = dict(d.values)
         values["dropped_samples"] = str(self.dropped_samples)
         values["publish_errors"] = str(self.publish_errors)
+        now, cpu = time.monotonic(), _process_cpu()
+        values["process_cpu_percent"] = f"{100.0 * (cpu - self._cpu_mark[1]) / max(now - self._cpu_mark[0], 1e-9):.4g}"
+        self._cpu_mark = (now, cpu)
+        values["subscribed_outputs"] = str(sum(self._pubs.live))
         if self.publish_errors:
             values["last_publish_error"] = self._last_publish_error
             level = max(level, 2)
             message = f"{message}; {self.publish_errors} sample(s) failed to publish: {self._last_publish_error}"
+        extra = []
+        if self.can is not None:
+            values["can"] = self.can.describe()
+            for c in self.can.bridge.diagnostics():
+                extra.append(_status_msg(f"{self.get_fully_qualified_name()}: CAN {c.name}", c.hardware_id,
+                                         c.level, c.message, c.values))
         status.level = _LEVELS[level]
         status.name = f"{self.get_fully_qualified_name()}: {self.valve} emulator"
         status.hardware_id = self.valve
@@ -210,7 +340,7 @@ class ValveNode(Node):
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [status]
+        arr.status = [status, *extra]
         self._diag_pub.publish(arr)
 
     # -- parameters --------------------------------------------------------------------
@@ -235,6 +365,8 @@ class ValveNode(Node):
                     return SetParametersResult(
                         successful=False, reason=f"model must be one of {sorted(self._variants)}, got {p.value!r}")
                 variant = p.value
+            elif p.name in _CAN_PARAMETERS:
+                return SetParametersResult(successful=False, reason=f"{p.name} is set at start only")
             elif p.name in _NODE_PARAMETERS:
                 if not (isinstance(p.value, float) and math.isfinite(p.value)):
                     return SetParametersResult(successful=False, reason=f"{p.name} must be a finite number")
@@ -244,8 +376,8 @@ class ValveNode(Node):
                     publish = p.value
                 elif p.name == "internal_publish_rate_hz":
                     self._internal_period = _period(p.value)
-                elif p.name == "realtime_priority":
-                    return SetParametersResult(successful=False, reason="realtime_priority is set at start only")
+                elif p.name in ("realtime_priority", "max_catch_up_s"):
+                    return SetParametersResult(successful=False, reason=f"{p.name} is set at start only")
                 else:
                     timeout = p.value
         if physics or variant != self._variant:
@@ -268,12 +400,43 @@ class ValveNode(Node):
         return SetParametersResult(successful=True, reason="")
 
     def destroy_node(self) -> None:
+        if self.can is not None:
+            self.can.bridge.stop()
         self.runtime.stop()
         self._publishing = False
         with self._outbox_ready:
             self._outbox_ready.notify_all()
         self._pub_thread.join(timeout=2.0)
         super().destroy_node()
+
+
+class _CanEndpoint:
+    """The node's own CAN endpoint (one instance of the mapping)."""
+
+    def __init__(self, bridge: Any, namespace: str) -> None:
+        self.bridge = bridge
+        self.namespace = namespace
+
+    def describe(self) -> str:
+        inst = self.bridge.config.instance(self.namespace)
+        return (f"{self.bridge.interface} {self.bridge.channel}, instance {self.namespace}: {inst.command.name} "
+                f"{inst.command.label} -> " + ", ".join(f"{s.name} {s.label}" for s in inst.statuses)
+                + f" ({self.bridge.transmit})")
+
+
+def _status_msg(name: str, hardware_id: str, level: int, message: str, values: dict[str, str]) -> DiagnosticStatus:
+    status = DiagnosticStatus()
+    status.level = _LEVELS[level]
+    status.name = name
+    status.hardware_id = hardware_id
+    status.message = message
+    status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+    return status
+
+
+def _process_cpu() -> float:
+    t = os.times()
+    return t.user + t.system
 
 
 def main(valve: str, argv: list[str] | None = None) -> int:
@@ -290,7 +453,7 @@ def main(valve: str, argv: list[str] | None = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ParameterError as exc:
+    except (ParameterError, MappingError) as exc:
         print(f"{valve}_node: {exc}", file=sys.stderr)
         return 2
     finally:

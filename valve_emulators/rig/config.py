@@ -11,15 +11,21 @@
                                         #   then to config/); default: the shipped one
           set: {D4: 0.0762}             # optional physics overrides
           rate_hz: 1000.0               # optional node settings (rate_hz, publish_rate_hz, input_timeout_s, model)
-      can_bridge:                       # optional
-        enabled: true
-        mapping: can_bridge.yaml
+      can:                              # optional: the rig's CAN bus
+        mapping: can_bridge.yaml        # which instance uses which frames
         interface: auto                 # auto: socketcan if the channel exists, else python-can virtual
         channel: vcan0
+        path: in_node                   # in_node (default): every valve node of the mapping is its own
+                                        #   CAN endpoint (frames straight into the model: the HIL path);
+                                        #   bridge: one can_bridge_node between the bus and the valves'
+                                        #   ROS topics (valves on other machines, valves without CAN)
       supervisor:
         max_restarts: 3                 # per node within restart_window_s, then it stays down
         restart_window_s: 60.0
         stop_timeout_s: 10.0
+
+``can_bridge:`` (``enabled``, ``mapping``, ``interface``, ``channel`` and
+the bridge node's parameters) is ``can:`` with ``path: bridge``.
 
 Everything is checked before anything starts (:func:`load_rig` raises
 :class:`RigError` naming the entry and what is valid), including that every
@@ -74,13 +80,26 @@ class ValveInstance:
         return args
 
 
+CAN_PATHS = ("in_node", "bridge")
+
+
 @dataclass
 class BridgeSpec:
+    """The rig's CAN bus and how the valves reach it (``path``: in_node or bridge)."""
+
     enabled: bool = False
     mapping: Path | None = None
     interface: str = "auto"
     channel: str = "vcan0"
     extra: dict[str, Any] = field(default_factory=dict)
+    path: str = "bridge"
+
+    def node_arguments(self, namespace: str, interface: str, channel: str) -> list[str]:
+        """``-p`` arguments that make the valve node of ``namespace`` its own CAN endpoint (in_node)."""
+        args = ["-p", f"can_interface:={interface}", "-p", f"can_channel:={channel}"]
+        if self.mapping is not None:
+            args += ["-p", f"can_mapping:={self.mapping}"]
+        return args + ["-p", f"can_instance:={namespace}"]
 
     def ros_arguments(self) -> list[str]:
         args = ["--ros-args"]
@@ -142,9 +161,9 @@ def parse_rig(doc: Any, path: Path | None = None) -> RigSpec:
     if not isinstance(doc, dict) or not isinstance(doc.get("rig"), dict):
         raise RigError(f"{where}: expected a top-level 'rig:' mapping")
     rig = doc["rig"]
-    unknown = set(rig) - {"name", "valves", "can_bridge", "supervisor", "ros_domain_id"}
+    unknown = set(rig) - {"name", "valves", "can", "can_bridge", "supervisor", "ros_domain_id"}
     if unknown:
-        raise RigError(f"{where}: unknown rig key(s) {sorted(unknown)}; valid: name, valves, can_bridge, "
+        raise RigError(f"{where}: unknown rig key(s) {sorted(unknown)}; valid: name, valves, can, can_bridge, "
                        "supervisor, ros_domain_id")
     base = path.parent if path else None
     entries = rig.get("valves")
@@ -196,15 +215,25 @@ def parse_rig(doc: Any, path: Path | None = None) -> RigSpec:
             raise RigError(f"{label} ({ns}): {exc}") from None
         valves.append(inst)
 
-    bridge_doc = rig.get("can_bridge") or {}
+    if "can" in rig and "can_bridge" in rig:
+        raise RigError(f"{where}: give 'can' or 'can_bridge', not both ('can_bridge' is 'can' with path: bridge)")
+    key = "can" if "can" in rig else "can_bridge"
+    bridge_doc = rig.get(key) or {}
     if not isinstance(bridge_doc, dict):
-        raise RigError(f"{where}: 'can_bridge' must be a mapping")
+        raise RigError(f"{where}: '{key}' must be a mapping")
     bridge = BridgeSpec(enabled=bool(bridge_doc.get("enabled", bool(bridge_doc))))
+    bridge.path = str(bridge_doc.get("path", "in_node" if key == "can" else "bridge"))
+    if bridge.path not in CAN_PATHS:
+        raise RigError(f"{where}: {key}: path must be one of {', '.join(CAN_PATHS)}, got {bridge.path!r}")
     if bridge.enabled:
-        bridge.mapping = _resolve(str(bridge_doc.get("mapping", "can_bridge.yaml")), base, f"{where}: can_bridge")
+        bridge.mapping = _resolve(str(bridge_doc.get("mapping", "can_bridge.yaml")), base, f"{where}: {key}")
         bridge.interface = str(bridge_doc.get("interface", "auto"))
         bridge.channel = str(bridge_doc.get("channel", "vcan0"))
-        bridge.extra = {k: v for k, v in bridge_doc.items() if k not in ("enabled", "mapping", "interface", "channel")}
+        bridge.extra = {k: v for k, v in bridge_doc.items()
+                        if k not in ("enabled", "mapping", "interface", "channel", "path")}
+        if bridge.path == "in_node" and bridge.extra:
+            raise RigError(f"{where}: {key}: {sorted(bridge.extra)} are can_bridge_node parameters; "
+                           f"with path: in_node the valve nodes are the CAN endpoints")
 
     sup_doc = rig.get("supervisor") or {}
     try:

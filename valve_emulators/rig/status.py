@@ -57,7 +57,10 @@ class DiagnosticsMonitor:
         now = time.monotonic()
         with self._lock:
             for st in msg.status:
-                name = st.name.split(":", 1)[0]
+                # a valve node's own status is keyed by the node; the statuses of its CAN endpoint
+                # ("<node>: CAN bus ...", "<node>: CAN instance ...") by their full names
+                node, _, what = st.name.partition(": ")
+                name = st.name if what.startswith("CAN ") else node
                 level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
                 self.status[name] = NodeStatus(level, st.message, {kv.key: kv.value for kv in st.values}, now)
 
@@ -67,6 +70,11 @@ class DiagnosticsMonitor:
         if st is None or time.monotonic() - st.received > max_age:
             return NodeStatus(3, "no diagnostics" if st is None else "stale")
         return st
+
+    def all(self) -> dict[str, NodeStatus]:
+        """The newest status of everything that reports (a snapshot)."""
+        with self._lock:
+            return dict(self.status)
 
     def announce_down(self, namespace: str) -> None:
         """Tell the CAN bridge that the valve node of ``namespace`` died (``NODE_DOWN_TOPIC``)."""
@@ -82,7 +90,7 @@ class DiagnosticsMonitor:
 
 def table(sup: Supervisor, monitor: DiagnosticsMonitor | None) -> list[str]:
     """Rows of the live status table (one per node process)."""
-    head = (f"{'node':34} {'state':10} {'pid':>7} {'rst':>3} {'tick Hz':>9} {'overrun':>7} {'RTF':>6}  "
+    head = (f"{'node':34} {'state':10} {'pid':>7} {'rst':>3} {'tick Hz':>9} {'late':>7} {'RTF':>6}  "
             f"{'diag':5} message")
     rows = [head, "-" * len(head)]
     for c in sup.children:
@@ -91,7 +99,7 @@ def table(sup: Supervisor, monitor: DiagnosticsMonitor | None) -> list[str]:
         rate = v.get("tick_rate_achieved_hz", "-")
         rows.append(
             f"{c.name[:34]:34} {c.state:10} {c.pid or '-':>7} {len(c.restarts):>3} {_short(rate):>9} "
-            f"{v.get('overruns_last_period', '-'):>7} {_short(v.get('real_time_factor', '-')):>6}  "
+            f"{v.get('late_ticks_last_period', '-'):>7} {_short(v.get('real_time_factor', '-')):>6}  "
             f"{_LEVEL.get(st.level, '?') if st else '-':5} {(st.message if st else '')[:60]}")
     return rows
 

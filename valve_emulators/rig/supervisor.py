@@ -84,8 +84,36 @@ class Child:
         return self.proc.pid if self.proc else None
 
 
+def can_bus_of(rig: RigSpec) -> tuple[str, str, str]:
+    """``(interface, channel, why)`` of the rig's CAN bus (``auto``: SocketCAN if the channel exists)."""
+    from ..can.ecu import choose_bus
+
+    spec = rig.can_bridge
+    if spec.interface == "auto":
+        return choose_bus(spec.channel)
+    return spec.interface, spec.channel, f"{spec.interface} {spec.channel} (the rig file's)"
+
+
+def in_node_namespaces(rig: RigSpec) -> list[str]:
+    """The valve namespaces that are CAN endpoints of their own (path: in_node, in the mapping)."""
+    spec = rig.can_bridge
+    if not (spec.enabled and spec.path == "in_node"):
+        return []
+    from ..can.mapping import load as load_mapping
+
+    mapped = {i.namespace for i in load_mapping(spec.mapping).instances}
+    return [v.namespace for v in rig.valves if v.namespace in mapped]
+
+
 class Supervisor:
-    """Run the processes of a :class:`~valve_emulators.rig.config.RigSpec`."""
+    """Run the processes of a :class:`~valve_emulators.rig.config.RigSpec`.
+
+    With ``can: {path: in_node}`` every valve node of the mapping gets the
+    ``can_*`` parameters that make it its own CAN endpoint; that needs a bus
+    that crosses processes (SocketCAN, a vendor adapter): python-can's
+    ``virtual`` bus lives in one process, so such a rig is refused here
+    (:class:`~.session.RigSession` hosts it in one process instead).
+    """
 
     def __init__(self, rig: RigSpec, log_dir: Path, env: dict[str, str] | None = None) -> None:
         self.rig = rig
@@ -96,11 +124,24 @@ class Supervisor:
             self.env["ROS_DOMAIN_ID"] = str(rig.ros_domain_id)
         self.env.setdefault("PYTHONUNBUFFERED", "1")
         self.children: list[Child] = []
+        in_node = set(in_node_namespaces(rig))
+        interface = channel = ""
+        if in_node:
+            interface, channel, why = can_bus_of(rig)
+            if interface == "virtual":
+                from .config import RigError
+
+                raise RigError(f"{rig.name}: can path in_node on {why}: that bus does not cross processes. Use "
+                               f"SocketCAN (vcan0: sudo modprobe vcan; sudo ip link add dev vcan0 type vcan; "
+                               f"sudo ip link set vcan0 up), or valve-emulators demo / bench, which then host the "
+                               f"valve nodes and the ECU in one process")
         for inst in rig.valves:
             argv = executable(inst.executable) + inst.ros_arguments()
+            if inst.namespace in in_node:
+                argv += rig.can_bridge.node_arguments(inst.namespace, interface, channel)
             log = log_dir / f"{inst.node_name.strip('/').replace('/', '.')}.log"
             self.children.append(Child(inst.node_name, argv, log, namespace=inst.namespace))
-        if rig.can_bridge.enabled:
+        if rig.can_bridge.enabled and rig.can_bridge.path == "bridge":
             argv = executable("can_bridge_node") + rig.can_bridge.ros_arguments()
             self.children.append(Child("/can_bridge", argv, log_dir / "can_bridge.log"))
         self.events: list[str] = []

@@ -63,7 +63,7 @@ def kernels_for(model_cls: type) -> Kernels:
         newton = jit.specialise(_t.newton_stage, tag, rhs=rhs)
         integ = jit.specialise(_t.integrate, tag, rhs=rhs, jacobian=jac, newton_stage=newton)
         run = jit.specialise(_run_ticks, tag, integrate=integ, output=model_cls.output)
-        chunk = jit.specialise(_rt.rt_chunk, tag, integrate=integ)
+        chunk = jit.specialise(_rt.rt_chunk, tag, integrate=integ, output=model_cls.output)
         ker = Kernels(integ, run, chunk, model_cls.output, rhs)
         _KERNELS[model_cls] = ker
     return ker
@@ -259,31 +259,46 @@ class FixedRateStepper:
         self.time = self._t0 + self._tick_index * self.dt
         return ybuf, status
 
-    def realtime_chunk(self, clock: np.ndarray, n_ticks: int, inbox: _rt.Inbox, step_ns: np.ndarray,
-                       timespec: np.ndarray) -> int:
-        """Run ``n_ticks`` ticks on the CLOCK_MONOTONIC deadline grid in ``clock``, without the GIL.
+    def realtime_chunk(self, clock: np.ndarray, t_base: float, inbox: _rt.Inbox, hist: np.ndarray,
+                       timespec: np.ndarray, watched: np.ndarray | None = None, safe: np.ndarray | None = None,
+                       outputs: _rt.OutputRing | None = None) -> int:
+        """Run grid ticks on the CLOCK_MONOTONIC grid in ``clock`` until ``CK_STOP`` or ``CK_K_END``, without the GIL.
 
-        Inputs come from ``inbox`` at their receive times; per-tick compute
-        times go to ``step_ns``. See :mod:`valve_emulators.stepper.realtime`.
+        Tick ``k`` of the grid is model time ``t_base + [k, k+1] dt``; late
+        ticks are caught up, very late ones jumped (the state held). Inputs come
+        from ``inbox`` at their receive times; ``watched``/``safe`` are the
+        watchdog's inputs and values; every tick's outputs go to ``outputs``;
+        statistics to ``clock`` and ``hist``. See
+        :mod:`valve_emulators.stepper.realtime`. Afterwards :attr:`time` is
+        ``t_base + clock[CK_K] dt``.
         """
-        model_time = np.array([self.time])
+        n_in, n_out = len(self.u), len(self._y)
+        if watched is None:
+            watched = np.zeros(n_in, dtype=np.int64)
+        if safe is None:
+            safe = np.zeros(n_in)
+        if outputs is None:
+            outputs = _rt.OutputRing(n_out, 2)
         rc = self._k.rt_chunk(
             self.x, self.u, self._p, self._ctl, self._atol, self._xscale, self._jac, self._lu, self._piv,
-            self._work, self._stats, clock, model_time, self.dt, int(n_ticks), inbox.time_ns, inbox.index,
-            inbox.value, inbox.counters, self._rest, step_ns, timespec,
+            self._work, self._stats, clock, float(t_base), self.dt, inbox.time_ns, inbox.index,
+            inbox.value, inbox.counters, self._rest, hist, timespec, watched, safe, outputs.values, outputs.time,
         )
-        self._tick_index += int(n_ticks)
-        self.time = float(model_time[0])
+        self._t0 = float(t_base)
+        self._tick_index = int(clock[_rt.CK_K])
+        self.time = self._t0 + self._tick_index * self.dt
         return int(rc)
 
     def warm_up(self) -> None:
         """Compile (or load from the cache) every kernel now, not in the first real-time tick."""
-        from .realtime import CK_SIZE, Inbox
+        from .realtime import CK_SIZE, Inbox, new_hist
 
         x, u, t = self.x.copy(), self.u.copy(), self.time
         self.run(0)
-        self.realtime_chunk(np.zeros(CK_SIZE, dtype=np.int64), 0, Inbox(1), np.zeros(1, dtype=np.int64),
-                            np.zeros(2, dtype=np.int64))
+        t0, k = self._t0, self._tick_index
+        self.realtime_chunk(np.zeros(CK_SIZE, dtype=np.int64), self.time, Inbox(1), new_hist(),
+                            np.zeros(2, dtype=np.int64))  # K_END 0: compiles, runs no tick
+        self._t0, self._tick_index = t0, k
         self._k.output(self.time, self.x, self.u, self._p, self._y)
         self.x[:], self.u[:], self.time = x, u, t
 

@@ -1,19 +1,47 @@
-"""The compiled real-time loop: ticks on absolute deadlines without the GIL.
+"""The compiled real-time loop: model time locked to the wall clock, without the GIL.
 
-:func:`rt_chunk` (a template, bound per model like ``run_ticks``) runs a
-chunk of ticks: for each it sleeps to the tick's CLOCK_MONOTONIC deadline,
-counts and skips missed deadlines (never bursting through them), takes the
-input events that arrived before it woke from a lock-free ring written by
-Python (:class:`Inbox`), places each at its receive time inside the tick,
-integrates with the same ``integrate`` as every other path, and records its
-compute time. Python runs between chunks only: outputs, watchdog, parameter
-changes, diagnostics.
+:func:`rt_chunk` (a template, bound per model like ``run_ticks``) advances the
+model on a fixed grid of CLOCK_MONOTONIC instants: tick ``k`` covers model
+time ``t_base + [k, k+1] dt`` and the wall interval
+``origin + [k, k+1] period``; it runs as soon as its end has passed (inputs up
+to that instant are known), so **model time is wall time**, one tick behind
+at most while the loop keeps up. It runs until Python asks it to return
+(``CK_STOP``) or until ``CK_K_END`` ticks (tests, the bench), and needs
+nothing from Python in between: the watchdog and the outputs are in here, so
+no other thread of the process can delay a tick by holding the GIL.
+
+* On time: sleep to the tick's end (absolute deadline), take the input
+  events received inside the tick from a lock-free ring written by Python
+  (:class:`Inbox`), place each at its receive instant inside the tick (the
+  tick is split there), integrate with the same ``integrate`` as every other
+  path, write the outputs into the output ring, and record the compute time
+  and the lag (wall time at the end of the tick minus the wall instant its
+  model time stands for). An event that reached the ring only after its
+  tick had run is applied at the start of the current one and counted
+  (``CK_EV_LATE``, ``CK_EV_LATE_MAX``).
+* Late (the thread woke after the end of the *next* tick too): the missed
+  ticks are run back to back without sleeping -- a catch-up -- each exactly as
+  it would have run on time (same span, same inputs at their receive
+  instants). A catch-up is counted (``CK_CATCHUPS``, ``CK_LATE`` ticks,
+  ``CK_MAX_CATCHUP`` longest), never skipped.
+* Very late (more than ``CK_MAX_LATE`` ticks behind, e.g. the process was
+  stopped): the work is bounded; model time jumps forward to the newest due
+  tick with the state held (``CK_JUMPS``, ``CK_JUMPED`` ticks), so the lag is
+  back within one tick at once.
+* Watchdog: with ``CK_WD_TIMEOUT`` > 0, no event on a ``watched`` input for
+  that long applies the ``safe`` inputs at the start of a tick (``CK_WD_TRIPPED``,
+  ``CK_WD_TRIPS``); the next watched event clears it.
+
+Statistics go to ``hist`` (compute time per tick in microseconds, lag per tick
+in 1/:data:`LAG_BINS_PER_TICK` ticks; cumulative) and ``clock``; the
+per-report maxima are zeroed by the loop when Python sets ``CK_RESET``.
 
 Ring protocol (single consumer): a producer fills slot ``head % N`` then
-advances ``head``; the loop consumes from ``tail``. Plain stores are not
-reordered with each other on the machines this runs on (x86-64 TSO; on
-weakly ordered machines the 64-bit counter update still follows the slot
-stores in program order through the GIL-holding producer).
+advances ``head``; the loop consumes from ``tail``. The output ring the other
+way round: the loop fills slot ``seq % N`` then advances ``CK_OUT_SEQ``.
+Plain stores are not reordered with each other on the machines this runs on
+(x86-64 TSO; on weakly ordered machines the 64-bit counter update still
+follows the slot stores in program order through the GIL-holding producer).
 """
 
 from __future__ import annotations
@@ -28,53 +56,116 @@ from .ticks import EVENT_EPS
 from .trbdf2 import FAILED, OK
 
 # int64 ``clock`` vector shared with Python
-CK_ORIGIN = 0  # ns of tick 0's start
+CK_ORIGIN = 0  # ns (CLOCK_MONOTONIC) of grid instant 0, the wall instant of model time t_base
 CK_PERIOD = 1  # ns per tick
-CK_K = 2  # index of the next tick on the deadline grid
-CK_WALL_PREV = 3  # ns when the previous tick ran
-CK_OVERRUNS = 4  # missed deadlines, cumulative
-CK_TICKS = 5  # ticks run, cumulative
-CK_FAILED = 6  # failed ticks (reset to rest), cumulative
-CK_LAST_EVENT = 7  # ns of the newest event consumed
-CK_SIZE = 8
+CK_K = 2  # grid index of the next tick to run (model time = t_base + K dt)
+CK_K_END = 3  # the loop returns when K reaches this (-1: only on CK_STOP)
+CK_MAX_LATE = 4  # catch up at most this many ticks; further behind: a time jump
+CK_TICKS = 5  # ticks integrated, cumulative
+CK_LATE = 6  # ticks run after the end of the following tick (catch-up ticks), cumulative
+CK_CATCHUPS = 7  # catch-ups (runs of late ticks), cumulative
+CK_MAX_CATCHUP = 8  # longest catch-up in ticks since the last CK_RESET
+CK_RUN = 9  # late ticks in the current run (internal)
+CK_JUMPS = 10  # time jumps, cumulative
+CK_JUMPED = 11  # ticks skipped by time jumps, cumulative
+CK_FAILED = 12  # failed ticks (reset to rest), cumulative
+CK_LAST_EVENT = 13  # ns receive time of the newest event consumed
+CK_LAG_NOW = 14  # ns: lag at the end of the newest tick
+CK_LAG_MAX = 15  # ns: largest lag since the last CK_RESET
+CK_STEP_SUM = 16  # ns of compute, cumulative
+CK_STEP_MAX = 17  # ns: longest tick compute since the last CK_RESET
+CK_LAST_END = 18  # ns (CLOCK_MONOTONIC) when the newest tick finished
+CK_EVENTS = 19  # input events consumed, cumulative
+CK_STOP = 20  # Python sets 1: return after the current tick
+CK_RESET = 21  # Python sets 1: zero the per-report maxima (the loop clears it)
+CK_WD_TIMEOUT = 22  # ns without a watched event before the safe inputs apply (0: no watchdog)
+CK_WD_LAST = 23  # ns receive time of the newest watched event
+CK_WD_TRIPPED = 24  # 1 while the safe inputs are applied
+CK_WD_TRIPS = 25  # watchdog trips, cumulative
+CK_OUT_SEQ = 26  # outputs written to the output ring, cumulative
+CK_EV_LATE = 27  # events that reached the ring after their tick had run, cumulative
+CK_EV_LATE_MAX = 28  # ns: the latest of those since the last CK_RESET
+CK_SIZE = 29
+
+# rows of the int64 ``hist`` array (cumulative)
+H_STEP = 0  # compute time per tick, bin = 1 us, the last bin holds the rest
+H_LAG = 1  # lag per tick, bin = 1 / LAG_BINS_PER_TICK tick, the last bin holds the rest
+HIST_BINS = 4096
+LAG_BINS_PER_TICK = 64
 
 RING = 4096
+OUT_RING = 256
 
 
-def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, model_time, dt, n_ticks,
-             ev_ns, ev_idx, ev_val, ev_ctr, x_rest, step_ns, ts):  # pragma: no cover - compiled
-    """Run ``n_ticks`` ticks on the deadline grid; returns the worst status."""
+def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_base, dt,
+             ev_ns, ev_idx, ev_val, ev_ctr, x_rest, hist, ts, watched, safe, obuf, otime):  # pragma: no cover
+    """Run grid ticks until ``CK_STOP`` or ``clock[CK_K]`` reaching ``CK_K_END``; returns the worst status."""
     period = clock[CK_PERIOD]
+    origin = clock[CK_ORIGIN]
     n_ring = ev_ns.shape[0]
+    n_out = obuf.shape[0]
+    n_in = u.shape[0]
+    nbins = hist.shape[1]
     worst = OK
     eps = EVENT_EPS * dt
-    for j in range(n_ticks):
-        deadline = clock[CK_ORIGIN] + (clock[CK_K] + 1) * period
+    while clock[CK_STOP] == 0 and (clock[CK_K_END] < 0 or clock[CK_K] < clock[CK_K_END]):
+        if clock[CK_RESET] != 0:
+            clock[CK_LAG_MAX] = 0
+            clock[CK_STEP_MAX] = 0
+            clock[CK_MAX_CATCHUP] = 0
+            clock[CK_EV_LATE_MAX] = 0
+            clock[CK_RESET] = 0
+        k = clock[CK_K]
+        end = origin + (k + 1) * period
         now = monotonic_ns(ts)
-        while now < deadline:
-            sleep_until_ns(ts, deadline)
-            now = monotonic_ns(ts)
-        late = now - deadline
-        if late >= period:
-            missed = late // period
-            clock[CK_OVERRUNS] += missed
-            clock[CK_K] += missed
-        wall_prev = clock[CK_WALL_PREV]
-        span = max(now - wall_prev, 1)
-        t0 = model_time[0]
-        t = t0
+        if now < end:
+            while now < end:
+                sleep_until_ns(ts, end)
+                now = monotonic_ns(ts)
+            behind = 0
+        else:
+            behind = (now - end) // period  # ticks after this one that are also due
+            if behind > clock[CK_MAX_LATE]:
+                clock[CK_JUMPS] += 1
+                clock[CK_JUMPED] += behind
+                k += behind
+                end = origin + (k + 1) * period
+                if clock[CK_K_END] >= 0 and clock[CK_K_END] <= k:
+                    clock[CK_K_END] = k + 1
+                behind = 0
+        if behind > 0:
+            clock[CK_LATE] += 1
+            clock[CK_RUN] += 1
+        elif clock[CK_RUN] > 0:
+            clock[CK_CATCHUPS] += 1
+            if clock[CK_RUN] > clock[CK_MAX_CATCHUP]:
+                clock[CK_MAX_CATCHUP] = clock[CK_RUN]
+            clock[CK_RUN] = 0
+        start = end - period
+        # the watchdog, at the tick start
+        timeout = clock[CK_WD_TIMEOUT]
+        if timeout > 0 and clock[CK_WD_TRIPPED] == 0 and start - clock[CK_WD_LAST] > timeout:
+            clock[CK_WD_TRIPPED] = 1
+            clock[CK_WD_TRIPS] += 1
+            for i in range(n_in):
+                if watched[i] != 0:
+                    u[i] = safe[i]
+        ta = t_base + k * dt
+        tb = t_base + (k + 1) * dt
+        t = ta
         head = ev_ctr[0]
         tail = ev_ctr[1]
         while tail < head:
             slot = tail % n_ring
             t_recv = ev_ns[slot]
-            if t_recv > now:
-                break
-            frac = (t_recv - wall_prev) / span
-            if frac < 0.0:
-                frac = 0.0
-            te = t0 + frac * dt
-            if te > t + eps and te < t0 + dt - eps:
+            if t_recv > end:
+                break  # belongs to a later tick
+            if t_recv < start:  # its own tick ran before it reached the ring
+                clock[CK_EV_LATE] += 1
+                if start - t_recv > clock[CK_EV_LATE_MAX]:
+                    clock[CK_EV_LATE_MAX] = start - t_recv
+            te = ta + ((t_recv - start) / period) * dt
+            if te > t + eps and te < tb - eps:
                 rc = integrate(x, u, p, t, te, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
                 if rc > worst:
                     worst = rc
@@ -82,22 +173,89 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, model
                     x[:] = x_rest
                     clock[CK_FAILED] += 1
                 t = te
-            u[ev_idx[slot]] = ev_val[slot]
+            idx = ev_idx[slot]
+            u[idx] = ev_val[slot]
+            if watched[idx] != 0:
+                if t_recv > clock[CK_WD_LAST]:
+                    clock[CK_WD_LAST] = t_recv
+                clock[CK_WD_TRIPPED] = 0
             clock[CK_LAST_EVENT] = t_recv
+            clock[CK_EVENTS] += 1
             tail += 1
         ev_ctr[1] = tail
-        rc = integrate(x, u, p, t, t0 + dt, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+        rc = integrate(x, u, p, t, tb, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
         if rc > worst:
             worst = rc
         if rc == FAILED:
             x[:] = x_rest
             clock[CK_FAILED] += 1
-        model_time[0] = t0 + dt
-        clock[CK_WALL_PREV] = now
-        clock[CK_K] += 1
+        seq = clock[CK_OUT_SEQ]
+        oslot = seq % n_out
+        output(tb, x, u, p, obuf[oslot])  # noqa: F821
+        otime[oslot] = tb
+        clock[CK_OUT_SEQ] = seq + 1
+        clock[CK_K] = k + 1
         clock[CK_TICKS] += 1
-        step_ns[j] = monotonic_ns(ts) - now
+        done = monotonic_ns(ts)
+        step = done - now
+        lag = done - end
+        clock[CK_LAST_END] = done
+        clock[CK_LAG_NOW] = lag
+        if lag > clock[CK_LAG_MAX]:
+            clock[CK_LAG_MAX] = lag
+        clock[CK_STEP_SUM] += step
+        if step > clock[CK_STEP_MAX]:
+            clock[CK_STEP_MAX] = step
+        b = step // 1000
+        hist[H_STEP, b if b < nbins else nbins - 1] += 1
+        b = (lag * LAG_BINS_PER_TICK) // period
+        hist[H_LAG, b if b < nbins else nbins - 1] += 1
     return worst
+
+
+def new_clock(period_ns: int, origin_ns: int, max_late_ticks: int) -> np.ndarray:
+    """A ``clock`` vector for a grid starting at ``origin_ns`` (no watchdog, runs until ``CK_STOP``)."""
+    clock = np.zeros(CK_SIZE, dtype=np.int64)
+    clock[CK_PERIOD] = period_ns
+    clock[CK_ORIGIN] = origin_ns
+    clock[CK_MAX_LATE] = max_late_ticks
+    clock[CK_K_END] = -1
+    return clock
+
+
+class OutputRing:
+    """The outputs the compiled loop writes after every tick: the newest :data:`OUT_RING` of them."""
+
+    def __init__(self, n_outputs: int, size: int = OUT_RING) -> None:
+        self.values = np.zeros((size, n_outputs))
+        self.time = np.zeros(size)
+
+    def newest(self, clock: np.ndarray) -> tuple[int, float, np.ndarray] | None:
+        """``(seq, model_time, outputs copy)`` of the newest tick, or None before the first."""
+        n = len(self.time)
+        for _ in range(3):  # the loop may overwrite the slot while we copy: then read again
+            seq = int(clock[CK_OUT_SEQ])
+            if seq == 0:
+                return None
+            slot = (seq - 1) % n
+            t = float(self.time[slot])
+            y = self.values[slot].copy()
+            if int(clock[CK_OUT_SEQ]) - seq < n - 1:
+                return seq, t, y
+        return seq, t, y
+
+
+def new_hist() -> np.ndarray:
+    return np.zeros((2, HIST_BINS), dtype=np.int64)
+
+
+def hist_percentile(counts: np.ndarray, q: float) -> float:
+    """The bin index below which ``q`` (0..1) of the counts lie (upper edge); 0 for none."""
+    total = int(counts.sum())
+    if total == 0:
+        return 0.0
+    cum = np.cumsum(counts)
+    return float(np.searchsorted(cum, q * total, side="left") + 1)
 
 
 class Inbox:

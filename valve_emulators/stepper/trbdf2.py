@@ -340,9 +340,13 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
                     fac = min(fac, 1.0)  # no growth right after a rejection
                 if 1.0 <= fac <= 1.25:
                     fac = 1.0  # keep h (and the LU factors) when the gain is small
-                if not last or h_step * fac < h:
+                if not last:
                     h = h_step * fac
-                elif fac > 1.0:
+                elif fac < 1.0:
+                    h = min(h, h_step * fac)  # even the interval's last piece was too long
+                else:
+                    # the last piece was cut short by the interval end (an input edge, the
+                    # tick end): it says nothing against h, so the next interval starts with h
                     h = max(h, h_step * fac)
             rejected_before = False
         else:

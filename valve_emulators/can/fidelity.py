@@ -1,0 +1,117 @@
+"""Does the rig emulate the offline physics? Recorded CAN traffic against ``simulate``.
+
+An ECU emulator with ``record=True`` keeps every command frame it sent (the
+instant just before the send: what the valve's endpoint timestamps on
+receive, within microseconds) and every status frame it received (its bus
+timestamp and values). :func:`compare` decodes the command frames exactly as
+the valve did (DBC scaling, so the same quantised values), replays them
+through the very stepper the valve runs (:func:`valve_emulators.simulate.simulate`,
+each command placed at its send instant, held until the next), and compares
+every status frame with the offline output of the newest tick that had ended
+when the frame went out, quantised by the same DBC signal.
+
+The figure is the RMS of rig minus offline over the status frames, as a share
+of the offline output's range over the run: 0 for a rig that emulates the
+model exactly; what is left is the rig's timing (inputs applied late,
+status data older than the newest tick, ticks late) and quantisation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..models.base import ValveModel
+from .frames import _Layout
+from .mapping import InstanceConfig
+
+
+@dataclass
+class Fidelity:
+    """One status signal of one instance: rig against offline."""
+
+    namespace: str
+    signal: str
+    frames: int
+    rms: float
+    range: float
+    unit: str
+
+    @property
+    def rms_share(self) -> float:
+        """RMS of rig minus offline, as a share of the offline range (0.01 = 1 %)."""
+        return self.rms / self.range if self.range > 0 else float("nan")
+
+
+def command_values(inst: InstanceConfig, sent: list[tuple[float, bytes]]) -> tuple[np.ndarray, np.ndarray]:
+    """``(times, values)``: each sent command frame's signals (columns: ``inst.command_topics``), DBC-decoded."""
+    layout = _Layout(inst.command.message)
+    specs = inst.command.signals
+    values = np.empty((len(sent), len(specs)))
+    for i, (_t, data) in enumerate(sent):
+        raw = layout.decode_raw(data)
+        values[i] = [spec.offset + spec.scale * raw[spec.name] for spec in specs]
+    return np.array([t for t, _ in sent]), values
+
+
+def decode_commands(inst: InstanceConfig, model: ValveModel,
+                    sent: list[tuple[float, bytes]]) -> tuple[np.ndarray, np.ndarray]:
+    """``(times, inputs)``: the model inputs each sent command frame set (DBC-quantised), from then on."""
+    layout = _Layout(inst.command.message)
+    names = model.input_names()
+    u = model.default_inputs().astype(float)
+    times, rows = [], []
+    for t, data in sent:
+        raw = layout.decode_raw(data)
+        for spec in inst.command.signals:
+            if spec.topic in names:
+                u[names.index(spec.topic)] = spec.offset + spec.scale * raw[spec.name]
+        if times and t <= times[-1]:
+            t = times[-1] + 1e-9  # two sends within the clock's resolution: keep their order
+        times.append(t)
+        rows.append(u.copy())
+    return np.array(times), np.array(rows)
+
+
+def compare(inst: InstanceConfig, model: ValveModel, rate_hz: float, sent: list[tuple[float, bytes]],
+            statuses: list[tuple[float, dict[str, float]]]) -> list[Fidelity]:
+    """Rig (``statuses``) against ``simulate`` of the ``sent`` commands, per status signal."""
+    from ..simulate import simulate
+
+    if len(sent) < 2 or not statuses:
+        raise ValueError(f"{inst.namespace}: nothing to compare ({len(sent)} commands, {len(statuses)} statuses)")
+    times, inputs = decode_commands(inst, model, sent)
+    t0 = times[0]
+    t_last = max(t for t, _ in statuses)
+    result = simulate(model, times - t0, inputs, rate_hz, duration=t_last - t0)
+    names = model.output_names()
+    out = []
+    specs = [s for f in inst.statuses for s in f.signals]
+    stamps = np.array([t for t, _ in statuses]) - t0
+    # the newest offline tick that had ended when the frame went out (row k of ``result`` ends at k / rate)
+    rows = np.floor(stamps * rate_hz + 1e-9).astype(int)
+    keep = (rows >= 1) & (rows < len(result.time))
+    for spec in specs:
+        if spec.topic not in names:
+            continue
+        offline = result.column(spec.topic)
+        q = spec.offset + spec.scale * np.round((np.clip(offline, spec.minimum, spec.maximum) - spec.offset)
+                                                / spec.scale)
+        rig = np.array([v.get(spec.topic, np.nan) for _, v in statuses])
+        diff = (rig - q[np.clip(rows, 0, len(q) - 1)])[keep]
+        diff = diff[np.isfinite(diff)]
+        span = q[1:].max() - q[1:].min() if len(q) > 1 else 0.0
+        out.append(Fidelity(inst.namespace, spec.topic, len(diff), float(np.sqrt(np.mean(diff**2))) if len(diff)
+                            else float("nan"), float(span), spec.unit))
+    return out
+
+
+def format_table(rows: list[Fidelity], goal: float = 0.01) -> str:
+    lines = ["| instance | status signal | frames | RMS rig - offline | offline range | RMS / range | "
+             f"goal <= {goal:.0%} |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        ok = "met" if r.rms_share <= goal else "missed"
+        lines.append(f"| {r.namespace} | {r.signal} | {r.frames} | {r.rms:.4g} {r.unit} | {r.range:.4g} {r.unit} | "
+                     f"{r.rms_share:.2%} | {ok} |")
+    return "\n".join(lines)

@@ -1,0 +1,168 @@
+"""One way to run a rig and drive it over CAN: :class:`RigSession`.
+
+``demo``, ``bench soak`` and ``bench can`` run a rig file this way::
+
+    with RigSession(load_rig("rig_default.yaml"), Path("logs")) as rig:
+        print(rig.description)
+        bus = rig.open_bus()                       # the rig's bus, for the ECU
+        ecu = EcuEmulator(bus, rig.config)
+        ecu.start()
+        rig.wait_live(ecu, timeout=300.0)
+
+Where it runs (printed as :attr:`description`):
+
+* the rig's bus crosses processes (SocketCAN ``vcan0``, a vendor adapter):
+  every valve node is a supervised process, as ``valve-emulators up`` runs
+  it; with ``path: in_node`` each is its own CAN endpoint; with ``path:
+  bridge`` a ``can_bridge_node`` process serves them;
+* python-can's ``virtual`` bus (no kernel CAN here): it exists in one process
+  only, so the valve nodes run in this process
+  (:class:`~.host.InProcessHost`: one ROS context, each valve still its own
+  node and, on ``in_node``, its own CAN endpoint on that bus); on ``bridge``
+  the nodes stay processes and the bridge node runs in a thread here.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from .config import RigSpec
+from .supervisor import Supervisor, can_bus_of, in_node_namespaces
+
+
+class RigSession:
+    """Start, watch and stop a rig and its CAN bus (see the module docstring)."""
+
+    def __init__(self, rig: RigSpec, log_dir: Path, *, host: str = "auto") -> None:
+        if not rig.can_bridge.enabled:
+            raise ValueError(f"{rig.name}: the rig has no CAN bus (can: in the rig file)")
+        if host not in ("auto", "processes", "one_process"):
+            raise ValueError(f"host must be auto, processes or one_process, got {host!r}")
+        from ..can.mapping import load as load_mapping
+
+        self.rig = rig
+        self.log_dir = Path(log_dir)
+        self.interface, self.channel, self.bus_why = can_bus_of(rig)
+        full = load_mapping(rig.can_bridge.mapping)
+        mapped = {i.namespace for i in full.instances}
+        self.config = full.select([v.namespace for v in rig.valves if v.namespace in mapped])
+        self.path = rig.can_bridge.path
+        one_process = host == "one_process" or (host == "auto" and self.interface == "virtual"
+                                                and self.path == "in_node")
+        self.one_process = one_process
+        self.supervisor: Supervisor | None = None
+        self.host: Any = None
+        self.bridge_thread: Any = None
+        self.monitor: Any = None
+        n = len(rig.valves)
+        if one_process:
+            self.description = (f"{n} valve nodes in this process (one ROS context), each its own CAN endpoint "
+                                f"on {self.bus_why}")
+        elif self.path == "in_node":
+            self.description = f"{n} valve node processes, each its own CAN endpoint on {self.bus_why}"
+        else:
+            where = "a thread of this process" if self.interface == "virtual" else "a process"
+            self.description = (f"{n} valve node processes behind can_bridge_node in {where} (ROS topics) "
+                                f"on {self.bus_why}")
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def start(self) -> RigSession:
+        from .status import DiagnosticsMonitor
+
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            if self.one_process:
+                from .host import InProcessHost
+
+                extra = {ns: self.rig.can_bridge.node_arguments(ns, self.interface, self.channel)
+                         for ns in in_node_namespaces(self.rig)}
+                self.host = InProcessHost(self.rig, extra)
+            else:
+                rig = self.rig
+                if self.path == "bridge":
+                    rig.can_bridge.interface, rig.can_bridge.channel = self.interface, self.channel
+                    rig.can_bridge.extra = {**rig.can_bridge.extra,
+                                            "namespaces": [i.namespace for i in self.config.instances]}
+                    rig.can_bridge.enabled = self.interface != "virtual"  # virtual: the bridge runs here
+                self.supervisor = Supervisor(rig, self.log_dir)
+                self.supervisor.start()
+                if self.path == "bridge" and self.interface == "virtual":
+                    from ..nodes.can_bridge_node import BridgeThread
+
+                    self.bridge_thread = BridgeThread(interface=self.interface, channel=self.channel,
+                                                      mapping_file=str(self.config.path),
+                                                      namespaces=[i.namespace for i in self.config.instances])
+            self.monitor = DiagnosticsMonitor(f"rig_session_{os.getpid()}")
+            if self.supervisor is not None:
+                self.supervisor.on_down = self.monitor.announce_down
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        if self.monitor is not None:
+            self.monitor.close()
+            self.monitor = None
+        if self.bridge_thread is not None:
+            self.bridge_thread.stop()
+            self.bridge_thread = None
+        if self.host is not None:
+            self.host.stop()
+            self.host = None
+        if self.supervisor is not None:
+            self.supervisor.stop()
+            self.supervisor = None
+
+    def __enter__(self) -> RigSession:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # -- use -------------------------------------------------------------------------------
+    def open_bus(self, **kwargs: Any) -> Any:
+        """A python-can bus on the rig's CAN bus (for an ECU); the caller shuts it down."""
+        from ..can.bus import open_python_can_bus
+
+        return open_python_can_bus(self.interface, self.channel, **kwargs)
+
+    def poll(self) -> list[str]:
+        """Supervisor events (restarts, deaths); none in one process."""
+        return self.supervisor.poll() if self.supervisor is not None else []
+
+    def wait_live(self, ecu: Any, timeout: float) -> None:
+        """Until every instance's status frames arrive without Stale and Fault (RuntimeError after ``timeout``)."""
+        deadline = time.monotonic() + timeout
+        names = [i.namespace for i in self.config.instances]
+        while True:
+            missing = [ns for ns in names if (r := ecu.latest(ns)) is None or r.stale or r.fault]
+            if not missing:
+                return
+            for event in self.poll():
+                print(event, flush=True)
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"no live status frames within {timeout:g} s from {', '.join(missing)}; "
+                                   f"see the logs in {self.log_dir}")
+            time.sleep(0.05)
+
+    def node_names(self) -> list[str]:
+        return [v.node_name for v in self.rig.valves]
+
+    def pid_of(self, node_name: str) -> int | None:
+        """The process of a valve node (this process when hosted here)."""
+        if self.host is not None:
+            return os.getpid()
+        for child in self.supervisor.children if self.supervisor else []:
+            if child.name == node_name:
+                return child.pid
+        return None
+
+    def restarts(self, node_name: str) -> int:
+        for child in self.supervisor.children if self.supervisor else []:
+            if child.name == node_name:
+                return len(child.restarts) + (1 if child.state == "failed" else 0)
+        return 0
