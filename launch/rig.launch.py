@@ -14,17 +14,11 @@ from typing import Any
 def rig_nodes(rig_path: str) -> list[dict[str, Any]]:
     """The node processes of a rig file: package, executable, namespace, ros_arguments."""
     from valve_emulators.rig.config import load_rig
+    from valve_emulators.rig.supervisor import node_processes
 
-    rig = load_rig(rig_path)
-    nodes = []
-    for inst in rig.valves:
-        args = inst.ros_arguments()
-        nodes.append({"package": "valve_emulators", "executable": inst.executable, "namespace": inst.namespace,
-                      "ros_arguments": args[1:]})  # Node() adds --ros-args itself
-    if rig.can_bridge.enabled:
-        nodes.append({"package": "valve_emulators", "executable": "can_bridge_node", "namespace": "",
-                      "ros_arguments": rig.can_bridge.ros_arguments()[1:]})
-    return nodes
+    specs, _warnings = node_processes(load_rig(rig_path))
+    return [{"package": "valve_emulators", "executable": s.executable, "namespace": s.namespace or "",
+             "ros_arguments": s.ros_arguments[1:]} for s in specs]  # Node() adds --ros-args itself
 
 
 def generate_launch_description() -> Any:  # pragma: no cover - needs ros2 launch

@@ -174,3 +174,29 @@ def test_a_failed_tick_resets_to_the_rest_state_instead_of_returning_nan(brake):
     assert rc == FAILED
     assert np.array_equal(st.state, rest)
     assert st.resets == 1
+
+
+def test_a_split_just_before_a_tick_end_does_not_slow_the_next_tick(brake):
+    """A sub-tick event 1e-6 ticks before the tick end leaves a tiny last piece; the next tick
+    must start from the step size the error control had, not from that piece (it took 17
+    sub-steps instead of 9 when the piece was carried over)."""
+    rate = brake.default_rate_hz
+    dt = 1.0 / rate
+    u = brake.default_inputs()
+    u[0] = 0.2 * 0.0254  # pedal applied: the valve moves, several sub-steps per tick
+
+    def substeps_of_the_tick_after(split: bool) -> int:
+        st = FixedRateStepper(brake, rate, inputs=u, state=brake.rest_state(brake.default_inputs()))
+        for _ in range(6):  # the valve still moving: several sub-steps per tick
+            st.tick(u)
+        if split:  # the same inputs: a split, not an edge
+            st.tick(events=[(st.time + dt * (1.0 - 1e-6), u.copy())])
+        else:
+            st.tick(u)
+        before = st.stats().accepted
+        st.tick(u)
+        return st.stats().accepted - before
+
+    plain, after_split = substeps_of_the_tick_after(False), substeps_of_the_tick_after(True)
+    assert plain >= 2, "the scenario must need several sub-steps per tick"
+    assert after_split <= plain + 1, (plain, after_split)

@@ -18,6 +18,7 @@ from .common import fail
 EXTRA_BENCHES: dict[str, str] = {
     "soak": "valve_emulators.soak:main",
     "can": "valve_emulators.can.bench:main",
+    "node": "valve_emulators.nodecost:main",
 }
 
 

@@ -105,15 +105,49 @@ def in_node_namespaces(rig: RigSpec) -> list[str]:
     return [v.namespace for v in rig.valves if v.namespace in mapped]
 
 
-class Supervisor:
-    """Run the processes of a :class:`~valve_emulators.rig.config.RigSpec`.
+@dataclass
+class NodeProcessSpec:
+    """One node process of a rig: what ``up`` starts and ``rig.launch.py`` launches."""
+
+    name: str
+    executable: str
+    namespace: str | None
+    ros_arguments: list[str]  # starting with --ros-args
+
+
+def node_processes(rig: RigSpec) -> tuple[list[NodeProcessSpec], list[str]]:
+    """The rig's node processes, and warnings.
 
     With ``can: {path: in_node}`` every valve node of the mapping gets the
-    ``can_*`` parameters that make it its own CAN endpoint; that needs a bus
-    that crosses processes (SocketCAN, a vendor adapter): python-can's
-    ``virtual`` bus lives in one process, so such a rig is refused here
-    (:class:`~.session.RigSession` hosts it in one process instead).
+    ``can_*`` parameters that make it its own CAN endpoint. That needs a bus
+    that crosses processes (SocketCAN, a vendor adapter): on python-can's
+    ``virtual`` bus (``auto`` on a host without the channel) the nodes start
+    without CAN, and a warning says so (``demo`` and ``bench`` then host the
+    valve nodes and their ECU in one process instead: :class:`~.session.RigSession`).
     """
+    warnings = []
+    in_node = set(in_node_namespaces(rig))
+    interface = channel = ""
+    if in_node:
+        interface, channel, why = can_bus_of(rig)
+        if interface == "virtual":
+            warnings.append(f"CAN: {why}; python-can's virtual bus does not cross processes, so the valve nodes "
+                            f"start without their CAN endpoints (topics only). valve-emulators demo and bench host "
+                            f"the valve nodes and an ECU in one process on it instead")
+            in_node = set()
+    out = []
+    for inst in rig.valves:
+        args = inst.ros_arguments()
+        if inst.namespace in in_node:
+            args += rig.can_bridge.node_arguments(inst.namespace, interface, channel)
+        out.append(NodeProcessSpec(inst.node_name, inst.executable, inst.namespace, args))
+    if rig.can_bridge.enabled and rig.can_bridge.path == "bridge":
+        out.append(NodeProcessSpec("/can_bridge", "can_bridge_node", None, rig.can_bridge.ros_arguments()))
+    return out, warnings
+
+
+class Supervisor:
+    """Run the processes of a :class:`~valve_emulators.rig.config.RigSpec` (see :func:`node_processes`)."""
 
     def __init__(self, rig: RigSpec, log_dir: Path, env: dict[str, str] | None = None) -> None:
         self.rig = rig
@@ -124,27 +158,12 @@ class Supervisor:
             self.env["ROS_DOMAIN_ID"] = str(rig.ros_domain_id)
         self.env.setdefault("PYTHONUNBUFFERED", "1")
         self.children: list[Child] = []
-        in_node = set(in_node_namespaces(rig))
-        interface = channel = ""
-        if in_node:
-            interface, channel, why = can_bus_of(rig)
-            if interface == "virtual":
-                from .config import RigError
-
-                raise RigError(f"{rig.name}: can path in_node on {why}: that bus does not cross processes. Use "
-                               f"SocketCAN (vcan0: sudo modprobe vcan; sudo ip link add dev vcan0 type vcan; "
-                               f"sudo ip link set vcan0 up), or valve-emulators demo / bench, which then host the "
-                               f"valve nodes and the ECU in one process")
-        for inst in rig.valves:
-            argv = executable(inst.executable) + inst.ros_arguments()
-            if inst.namespace in in_node:
-                argv += rig.can_bridge.node_arguments(inst.namespace, interface, channel)
-            log = log_dir / f"{inst.node_name.strip('/').replace('/', '.')}.log"
-            self.children.append(Child(inst.node_name, argv, log, namespace=inst.namespace))
-        if rig.can_bridge.enabled and rig.can_bridge.path == "bridge":
-            argv = executable("can_bridge_node") + rig.can_bridge.ros_arguments()
-            self.children.append(Child("/can_bridge", argv, log_dir / "can_bridge.log"))
-        self.events: list[str] = []
+        specs, self.warnings = node_processes(rig)
+        for spec in specs:
+            log = log_dir / f"{spec.name.strip('/').replace('/', '.')}.log"
+            self.children.append(Child(spec.name, executable(spec.executable) + spec.ros_arguments, log,
+                                       namespace=spec.namespace))
+        self.events: list[str] = list(self.warnings)
         #: called with the namespace of a valve node seen dead, before it is restarted
         #: (``up`` announces it to the CAN bridge: DiagnosticsMonitor.announce_down)
         self.on_down: Callable[[str], None] | None = None

@@ -150,6 +150,7 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
             for i in range(n_in):
                 if watched[i] != 0:
                     u[i] = safe[i]
+            restart_after_edge(ctl)  # noqa: F821
         ta = t_base + k * dt
         tb = t_base + (k + 1) * dt
         t = ta
@@ -174,6 +175,8 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
                     clock[CK_FAILED] += 1
                 t = te
             idx = ev_idx[slot]
+            if u[idx] != ev_val[slot]:
+                restart_after_edge(ctl)  # noqa: F821
             u[idx] = ev_val[slot]
             if watched[idx] != 0:
                 if t_recv > clock[CK_WD_LAST]:

@@ -27,6 +27,10 @@ def run_ticks(
         ta = t0 + k * dt
         tb = t0 + (k + 1) * dt
         while j < n_ev and ev_t[j] <= ta + eps:
+            for i in range(u.shape[0]):
+                if u[i] != ev_u[j, i]:
+                    restart_after_edge(ctl)  # noqa: F821
+                    break
             u[:] = ev_u[j]
             j += 1
         t = ta
@@ -37,6 +41,10 @@ def run_ticks(
             if rc == FAILED:
                 x[:] = x_rest
             t = ev_t[j]
+            for i in range(u.shape[0]):
+                if u[i] != ev_u[j, i]:
+                    restart_after_edge(ctl)  # noqa: F821
+                    break
             u[:] = ev_u[j]
             j += 1
         rc = integrate(x, u, p, t, tb, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821

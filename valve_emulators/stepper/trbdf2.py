@@ -72,6 +72,7 @@ FAILED = 2  # could not reach t1; ``x`` holds its value from t0
 JAC_MAX_AGE = 50
 NEWTON_KAPPA = 0.05  # Newton stops when the estimated error < KAPPA * tol
 FORCED_STEPS = 4  # after the cap, at most this many equal forced sub-steps
+RESTART_FRACTION = 0.125  # the first sub-step after an input edge, as a share of the largest
 
 # Work-array rows.
 _F0, _Z, _FZ, _Y, _FY, _C, _DX, _TMP, _ERR, _X0, _XP = range(11)
@@ -215,10 +216,13 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
     h_min = ctl[CTL_H_MIN]
     max_attempts = int(ctl[CTL_MAX_ATTEMPTS])
     maxit = int(ctl[CTL_NEWTON_MAXIT])
-    h_max = ctl[CTL_H_MAX]
+    h_cap = ctl[CTL_H_MAX]  # the largest step of any interval: the proposal carried to the next one
+    h_max = h_cap
     span = t1 - t0
     if span <= 0.0:
         return OK
+    if h_cap <= 0.0:
+        h_cap = span
     if h_max <= 0.0 or h_max > span:
         h_max = span
     f0 = work[_F0]
@@ -236,8 +240,8 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
 
     t = t0
     h = ctl[CTL_H]
-    if not (h > 0.0) or h > h_max:
-        h = h_max
+    if not (h > 0.0) or h > h_cap:
+        h = h_cap
     attempts = 0
     forced = False
     forced_left = 0
@@ -253,9 +257,7 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
                 forced_left = FORCED_STEPS
                 status = CAPPED
                 continue
-            if h > h_max:
-                h = h_max
-        h_step = h
+        h_step = h if h < h_max else h_max  # (the proposal h itself is kept for the next interval)
         last = False
         if h_step >= remaining * (1.0 - 1e-9) or (not forced and h_step * 1.05 >= remaining):
             h_step = remaining
@@ -345,9 +347,13 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
                 elif fac < 1.0:
                     h = min(h, h_step * fac)  # even the interval's last piece was too long
                 else:
-                    # the last piece was cut short by the interval end (an input edge, the
-                    # tick end): it says nothing against h, so the next interval starts with h
+                    # the last piece was cut short by the interval end (a tick end, an input
+                    # edge): it says nothing against the proposal h, which the next interval
+                    # starts from (a 1e-9 s piece before a tick end must not cost the next tick
+                    # a dozen sub-steps to grow back; after an edge the caller restarts)
                     h = max(h, h_step * fac)
+                if h > h_cap:
+                    h = h_cap
             rejected_before = False
         else:
             stats[ST_REJECTED] += 1
@@ -362,11 +368,19 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
         for i in range(n):
             x[i] = x_start[i]
         ctl[CTL_JAC_OK] = 0.0
-        ctl[CTL_H] = h_max
+        ctl[CTL_H] = h_cap
         stats[ST_FAILED] += 1
         return FAILED
-    ctl[CTL_H] = min(h, h_max)
+    ctl[CTL_H] = min(h, h_cap)
     return status
+
+
+def restart_after_edge(ctl):  # pragma: no cover - compiled
+    """An input changed: the next sub-step is at most ``RESTART_FRACTION`` of the largest, as after any
+    discontinuity (the solution's derivatives jump there; the error control grows it back within a few)."""
+    h0 = RESTART_FRACTION * ctl[CTL_H_MAX]
+    if h0 > 0.0 and ctl[CTL_H] > h0:
+        ctl[CTL_H] = h0
 
 
 def new_workspace(n: int) -> dict[str, np.ndarray]:

@@ -1,0 +1,152 @@
+"""ValveRuntime without ROS: model time is wall time, late ticks are caught up, stalls jump once.
+
+The compiled loop is driven directly on a grid whose origin the test places
+in the past (so "late" and "very late" are exact, not timing luck), and the
+runtime's threads are run for real where the claim is about them.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import time
+
+import numpy as np
+import pytest
+
+from valve_emulators.models import create
+from valve_emulators.runtime import ValveRuntime
+from valve_emulators.stepper import FixedRateStepper
+from valve_emulators.stepper import realtime as rt
+
+INCH = 0.0254
+
+
+@pytest.fixture(scope="module")
+def brake():
+    return create("brake_valve")
+
+
+def _grid(stepper: FixedRateStepper, behind_ticks: int, max_late: int) -> np.ndarray:
+    """A clock whose tick 0 ended ``behind_ticks`` ticks ago: that many ticks are due at once."""
+    stepper.warm_up()  # compiled (or loaded) now, not inside the measured span
+    period = int(round(stepper.dt * 1e9))
+    return rt.new_clock(period, time.monotonic_ns() - (behind_ticks + 1) * period, max_late)
+
+
+def test_a_late_wake_catches_up_every_missed_tick_without_a_jump(brake):
+    st = FixedRateStepper(brake, 1000.0)
+    clock = _grid(st, 50, max_late=100)
+    clock[rt.CK_K_END] = 60
+    st.realtime_chunk(clock, st.time, rt.Inbox(), rt.new_hist(), np.zeros(2, dtype=np.int64))
+    assert clock[rt.CK_K] == 60 and clock[rt.CK_TICKS] == 60, "every tick of the span is integrated"
+    assert clock[rt.CK_JUMPS] == 0
+    assert clock[rt.CK_LATE] >= 45, "the ticks run after their next tick's end are counted as late"
+    assert clock[rt.CK_CATCHUPS] == 1 and clock[rt.CK_MAX_CATCHUP] >= 45
+    assert st.time == pytest.approx(60 * st.dt)
+
+
+def test_a_wake_beyond_the_catch_up_bound_jumps_once_and_is_back_within_a_tick(brake):
+    st = FixedRateStepper(brake, 1000.0)
+    clock = _grid(st, 2000, max_late=100)  # 2 s stopped (SIGSTOP, a frozen machine)
+    clock[rt.CK_K_END] = 2005
+    x0 = st.state.copy()
+    st.realtime_chunk(clock, st.time, rt.Inbox(), rt.new_hist(), np.zeros(2, dtype=np.int64))
+    assert clock[rt.CK_JUMPS] == 1 and 1990 <= clock[rt.CK_JUMPED] <= 2001
+    assert clock[rt.CK_TICKS] <= 10, "the work after a jump is bounded: the state is held, not integrated"
+    assert np.allclose(st.state, x0, rtol=1e-6, atol=1e-12), "at rest the held state stays the rest state"
+    lag = clock[rt.CK_LAG_NOW] / clock[rt.CK_PERIOD]
+    assert lag < 1.0, f"the lag is back within one tick after the jump ({lag:.2f} ticks)"
+
+
+def test_inputs_are_applied_at_their_receive_instant_inside_the_tick(brake):
+    """Two runs of the same late span, the pedal edge 0.3 ms into tick 5 or at its start, differ."""
+    def run(offset_ns: int) -> float:
+        st = FixedRateStepper(brake, 1000.0)
+        clock = _grid(st, 40, max_late=100)
+        clock[rt.CK_K_END] = 40
+        inbox = rt.Inbox()
+        inbox.put(0, 0.2 * INCH, int(clock[rt.CK_ORIGIN] + 5 * clock[rt.CK_PERIOD] + offset_ns))
+        st.realtime_chunk(clock, st.time, inbox, rt.new_hist(), np.zeros(2, dtype=np.int64))
+        assert clock[rt.CK_EVENTS] == 1 and clock[rt.CK_EV_LATE] == 0
+        return float(st.outputs()[0])
+
+    offline = FixedRateStepper(brake, 1000.0)
+    u1 = offline.u.copy()
+    u1[0] = 0.2 * INCH
+    for k in range(40):
+        offline.tick(events=[(offline.time + 0.3e-3, u1)] if k == 5 else ())
+    assert run(300_000) == pytest.approx(float(offline.outputs()[0]), rel=1e-9), \
+        "the real-time loop places the edge where the offline stepper does"
+    assert run(300_000) != run(0)
+
+
+def test_the_watchdog_applies_the_fail_safe_inside_the_loop_and_commands_clear_it(brake):
+    runtime = ValveRuntime(brake, rate_hz=1000.0, publish_rate_hz=100.0, input_timeout_s=0.05)
+    runtime.start()
+    try:
+        runtime.submit("pedal_travel", 0.2 * INCH)
+        time.sleep(0.02)
+        assert not runtime.watchdog_tripped
+        deadline = time.monotonic() + 5.0
+        while not runtime.watchdog_tripped and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert runtime.watchdog_tripped and runtime.u_commanded[0] == 0.0, "pedal released after the timeout"
+        runtime.submit("pedal_travel", 0.1 * INCH)
+        deadline = time.monotonic() + 5.0
+        while runtime.watchdog_tripped and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert not runtime.watchdog_tripped and runtime.u_commanded[0] == pytest.approx(0.1 * INCH)
+        assert runtime.diagnostics().values["watchdog_trips"] == "1"
+    finally:
+        runtime.stop()
+
+
+def test_model_time_stays_on_the_wall_clock_while_another_thread_holds_the_gil(brake):
+    """The ticks need no GIL: 0.3 s of a C call that holds it leaves model time on the wall clock."""
+    runtime = ValveRuntime(brake, rate_hz=1000.0, publish_rate_hz=100.0, input_timeout_s=10.0)
+    runtime.start()
+    try:
+        time.sleep(0.3)
+        k0 = runtime.ticks
+        hold = ctypes.PyDLL(None).usleep
+        hold.argtypes = [ctypes.c_uint]
+        t0 = time.monotonic()
+        hold(300_000)
+        ticks_during = runtime.ticks - k0  # read right after: the loop ran while we held the GIL
+        held = time.monotonic() - t0
+        assert ticks_during >= 0.9 * held * 1000.0, (ticks_during, held)
+        assert runtime.timing()["time_jumps"] == 0
+        assert abs(runtime.model_time() - (time.monotonic() - runtime.origin)) < 0.05
+    finally:
+        runtime.stop()
+
+
+def test_sinks_get_the_newest_tick_at_their_rate_on_the_grid(brake):
+    seen: list[float] = []
+    runtime = ValveRuntime(brake, rate_hz=1000.0, publish_rate_hz=100.0, input_timeout_s=10.0,
+                           on_publish=lambda t, y: seen.append(t))
+    runtime.start()
+    try:
+        time.sleep(1.0)
+    finally:
+        runtime.stop()
+    assert 80 <= len(seen) <= 102
+    ticks = np.round(np.array(seen) * 1000.0).astype(int)
+    assert np.all(ticks % 10 == 0) or np.mean(ticks % 10 == 0) > 0.9, "on grid ticks that are multiples of 10"
+    assert np.all(np.diff(seen) > 0)
+
+
+def test_a_failed_tick_resets_to_rest_once_and_the_next_ticks_go_on(brake):
+    """A NaN input slipped into the ring: that tick fails and resets; a good input after it is integrated."""
+    st = FixedRateStepper(brake, 1000.0)
+    clock = _grid(st, 30, max_late=100)
+    clock[rt.CK_K_END] = 30
+    inbox = rt.Inbox()
+    origin, period = int(clock[rt.CK_ORIGIN]), int(clock[rt.CK_PERIOD])
+    inbox.put(0, float("nan"), origin + 2 * period + 100_000)
+    inbox.put(0, 0.2 * INCH, origin + 3 * period + 100_000)
+    st.realtime_chunk(clock, st.time, inbox, rt.new_hist(), np.zeros(2, dtype=np.int64))
+    assert 1 <= clock[rt.CK_FAILED] <= 2
+    assert np.all(np.isfinite(st.state))
+    rest = brake.rest_state(brake.default_inputs())
+    assert not np.allclose(st.state, rest), "the ticks after the failure are kept (the pedal moved the valve)"
