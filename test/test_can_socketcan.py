@@ -1,4 +1,9 @@
-"""Real SocketCAN (vcan0): valve nodes + can_bridge_node as processes, ECUs on the bus.
+"""Real SocketCAN (vcan0): valve nodes as their own CAN endpoints (and behind can_bridge_node), ECUs on the bus.
+
+The HIL path (``in_node``): each valve node opens vcan0 itself with kernel
+filters for its command frame and sends its status frames through the
+broadcast manager. The bridge path (``bridge``): can_bridge_node between the
+bus and the valve nodes' ROS topics, for valves that speak only topics.
 
 Needs a kernel with vcan. Where the host has none, ``tools/test`` runs this
 file inside User-Mode Linux (``tools/vcan-run``); elsewhere it is skipped.
@@ -37,7 +42,7 @@ can = pytest.importorskip("can")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from rosutil import NodeProcess, Probe  # noqa: E402
-from sensor_msgs.msg import FluidPressure  # noqa: E402
+from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from valve_emulators.models import VALVES, create  # noqa: E402
@@ -45,6 +50,7 @@ from valve_emulators.simulate import simulate  # noqa: E402
 
 BRAKE = "/brake_valve"
 START_TIMEOUT = 240.0  # the guest imports several times slower than the host
+GUEST_RATE_HZ = 500.0  # the tick rate of the valves whose default is higher (see start_rig)
 
 
 def driven_instances(config):
@@ -98,10 +104,14 @@ def step_of(inst) -> dict:
 
 
 def bridge_status(probe: Probe, after: float, suffix: str) -> dict | None:
-    """Values of the newest bridge diagnostics status whose name ends with ``suffix``."""
+    """Values of the newest CAN endpoint diagnostics status whose name ends with ``suffix``.
+
+    The endpoint is the valve node's own (``<node>: CAN instance /ns (valve)``) or
+    can_bridge_node's (``/can_bridge: instance /ns (valve)``): one class, one report.
+    """
     for msg in reversed(probe.since("/diagnostics", after)):
         for st in msg.status:
-            if st.name.startswith("/can_bridge:") and st.name.endswith(suffix):
+            if (st.name.startswith("/can_bridge:") or ": CAN " in st.name) and st.name.endswith(suffix):
                 return {"level": st.level, "message": st.message, **{kv.key: kv.value for kv in st.values}}
     return None
 
@@ -115,8 +125,9 @@ def node_status(probe: Probe, after: float, node: str) -> dict | None:
 
 
 def start_rig(namespaces: list[str], logs, command_timeout_s: float | None = None, niceness: int = 0,
-              probe_outputs: bool = False):
-    """Valve nodes and can_bridge_node for ``namespaces``, an ECU and a probe; waits until live.
+              probe_outputs: bool = False, path: str = "in_node"):
+    """Valve nodes (``in_node``: each its own CAN endpoint; ``bridge``: behind can_bridge_node) for
+    ``namespaces``, an ECU and a probe; waits until live.
 
     The probe hears /diagnostics and each instance's first command topic, and with
     ``probe_outputs`` also the topics of its status frames: at 100-1000 Hz these cost the
@@ -131,18 +142,33 @@ def start_rig(namespaces: list[str], logs, command_timeout_s: float | None = Non
     mapping.write_text(yaml.safe_dump(data))
     config = load(mapping)
     insts = config.instances
-    nodes = [NodeProcess(f"{i.valve}_node", "--ros-args", "-r", f"__ns:={i.namespace}",
+    can_args = {i.namespace: ["-p", "can_interface:=socketcan", "-p", f"can_channel:={CHANNEL}", "-p",
+                              f"can_mapping:={mapping}", "-p", f"can_instance:={i.namespace}"]
+                if path == "in_node" else [] for i in insts}
+    if command_timeout_s:  # the valve's own watchdog as patient as the endpoint's command timeout
+        for args in can_args.values():
+            args += ["-p", f"input_timeout_s:={float(command_timeout_s)!r}"]
+    for inst in insts:
+        # the guest's one slow CPU does not hold a 2 kHz valve beside a bridge and an ECU: a valve that cannot
+        # keep up catches up back to back (its thread then takes the whole CPU) and jumps. These tests are
+        # about function; `bench` measures timing on the host
+        if create(inst.valve).node_defaults["rate_hz"].value > GUEST_RATE_HZ:
+            can_args[inst.namespace] += ["-p", f"rate_hz:={GUEST_RATE_HZ!r}"]
+    nodes = [NodeProcess(f"{i.valve}_node", "--ros-args", "-r", f"__ns:={i.namespace}", *can_args[i.namespace],
                          log=logs / f"{i.valve}.log") for i in insts]
-    ns_list = "[" + ", ".join(f"'{i.namespace}'" for i in insts) + "]"
-    bridge = NodeProcess("can_bridge_node", "--ros-args", "-p", f"channel:={CHANNEL}", "-p",
-                         f"namespaces:={ns_list}", "-p", f"mapping_file:={mapping}", "-p", f"niceness:={niceness}",
-                         log=logs / "can_bridge.log")
+    bridge = None
+    if path == "bridge":
+        ns_list = "[" + ", ".join(f"'{i.namespace}'" for i in insts) + "]"
+        bridge = NodeProcess("can_bridge_node", "--ros-args", "-p", f"channel:={CHANNEL}", "-p",
+                             f"namespaces:={ns_list}", "-p", f"mapping_file:={mapping}", "-p",
+                             f"niceness:={niceness}", log=logs / "can_bridge.log")
     bus = can.Bus(interface="socketcan", channel=CHANNEL)
     ecu = EcuEmulator(bus, config, history=5000)
     probe = Probe("socketcan_probe")
     probe.subscribe(DiagnosticArray, "/diagnostics")
     for inst in insts:
-        probe.subscribe(Float64, inst.topic(inst.command.signals[0].topic))
+        if path == "bridge":  # what the bridge forwards to the valve node
+            probe.subscribe(JointState, inst.topic("commands"))
         for st in inst.statuses if probe_outputs else ():
             for spec in st.signals:
                 probe.subscribe(FluidPressure if spec.pressure else Float64, inst.topic(spec.topic))
@@ -151,7 +177,7 @@ def start_rig(namespaces: list[str], logs, command_timeout_s: float | None = Non
     try:
         for inst in insts:
             assert ecu.wait_status(inst.namespace, lambda r: not r.stale and not r.fault, START_TIMEOUT), (
-                f"{inst.namespace}: no live status frame\n{bridge.output()}\n"
+                f"{inst.namespace}: no live status frame\n{bridge.output() if bridge else ''}\n"
                 + "\n".join(n.output() for n in nodes))
     except BaseException:
         stop_rig(rig, check=False)
@@ -164,21 +190,23 @@ def stop_rig(rig, check: bool = True) -> None:
     ecu.close()
     ecu.bus.shutdown()
     probe.close()
-    rc = bridge.stop(signal.SIGTERM)
-    for n in nodes:
-        n.stop(signal.SIGTERM)
+    rc = bridge.stop(signal.SIGTERM) if bridge is not None else 0
+    codes = [n.stop(signal.SIGTERM) for n in nodes]
     if check:
         assert rc == 0, f"can_bridge_node exited with {rc}:\n{bridge.output()}"
+        assert all(c == 0 for c in codes), (codes, [n.output()[-3000:] for n in nodes])
+
+
+def forwarded(probe: Probe, inst, name: str, after: float) -> list[float]:
+    """Values of ``name`` the bridge forwarded to the valve node (its commands topic) since ``after``."""
+    return [dict(zip(m.name, m.position))[name] for m in probe.since(inst.topic("commands"), after)
+            if name in m.name]
 
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    """The brake valve node and the bridge for the tests of the bridge's behaviour.
-
-    The bridge runs at niceness 10, as a bench with one CPU should run it: flooded, it sheds frames
-    (counted) instead of taking the valve's CPU (test_a_flood_...).
-    """
-    rig = start_rig([BRAKE], tmp_path_factory.mktemp("brake_rig"), niceness=10)
+    """The brake valve node as its own CAN endpoint (the HIL path), for the tests of the endpoint's behaviour."""
+    rig = start_rig([BRAKE], tmp_path_factory.mktemp("brake_rig"))
     yield rig
     stop_rig(rig)
 
@@ -187,11 +215,13 @@ def rig(tmp_path_factory):
 DRIVEN = [i.namespace for i in driven_instances(load())]
 
 
-@pytest.fixture(params=DRIVEN)
+@pytest.fixture(params=[(ns, path) for ns in DRIVEN for path in ("in_node", "bridge")],
+                ids=lambda p: f"{p[0].strip('/')}-{p[1]}")
 def valve_rig(request, tmp_path):
     # a long command timeout: this test is about values, and the ECU thread of this one-CPU guest may
     # pause longer than the shipped 0.1 s (the timeout has a test of its own)
-    rig = start_rig([request.param], tmp_path, command_timeout_s=2.0, probe_outputs=True)
+    ns, path = request.param
+    rig = start_rig([ns], tmp_path, command_timeout_s=2.0, probe_outputs=True, path=path)
     yield rig
     stop_rig(rig)
 
@@ -218,7 +248,10 @@ def test_the_test_ecu_drives_every_valve_and_the_status_reflects_the_model(valve
 
         ok = ecu.wait_status(inst.namespace, close, 10.0)
         reading = ecu.latest(inst.namespace)
-        assert ok, f"{inst.namespace}: status {reading.values}, offline model {expected}"
+        assert ok, (f"{inst.namespace}: status {reading.values}, offline model {expected}; valve "
+                    f"{node_status(probe, t0, f'{inst.namespace}/{inst.valve}')}; endpoint "
+                    f"{bridge_status(probe, t0, f'({inst.valve})')}\nnode log: {nodes[0].output()[-4000:]}\n"
+                    f"bridge log: {bridge.output()[-2000:] if bridge else ''}")
 
         def as_published(specs=specs, inst=inst) -> bool:
             r = ecu.latest(inst.namespace)
@@ -230,6 +263,10 @@ def test_the_test_ecu_drives_every_valve_and_the_status_reflects_the_model(valve
             return True
 
         assert probe.wait_for(as_published, 10.0), f"{inst.namespace}: the status does not carry the node's outputs"
+        if bridge is not None:  # the bridge path: the step reached the node as one commands message
+            name, value = next(iter(step.items()))
+            assert any(abs(v - quantised(next(s for s in inst.command.signals if s.topic == name), value)) < 1e-9
+                       for v in forwarded(probe, inst, name, t0)), forwarded(probe, inst, name, t0)[-5:]
         assert not reading.fault and not reading.stale
         frames = [r for r in ecu.history[inst.namespace] if r.received > t0]
         assert len(frames) >= 10, f"only {len(frames)} status frames in {hold} s"
@@ -247,10 +284,10 @@ def _candump(args: list[str]) -> subprocess.Popen:
 
 @pytest.fixture
 def patient_brake_rig(tmp_path):
-    """The brake valve behind the bridge with a 2 s command timeout: canplayer, like the ECU
+    """The brake valve (its own CAN endpoint) with a 2 s command timeout: canplayer, like the ECU
     thread, can pause longer than the shipped 0.1 s in this one-CPU guest, and each pause
     would release the brake (the timeout has a test of its own, on ``rig``)."""
-    rig = start_rig([BRAKE], tmp_path, command_timeout_s=2.0, niceness=10)
+    rig = start_rig([BRAKE], tmp_path, command_timeout_s=2.0)
     yield rig
     stop_rig(rig)
 
@@ -321,12 +358,16 @@ def test_cansend_candump_and_canplayer_as_an_independent_client(patient_brake_ri
         assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:])), counters
         # a frame from cansend with a wrong CRC changes nothing
         t0 = time.monotonic()
+        assert probe.wait_for(lambda: bridge_status(probe, t0, "(brake_valve)") is not None, 10.0)
+        valid_before = int(bridge_status(probe, t0, "(brake_valve)")["frames_valid"])
         body = bytes([5]) + (10000).to_bytes(2, "little") + supply_raw.to_bytes(2, "little") + bytes(2)
         bad = bytes([bitwise_crc8(body) ^ 0x5A]) + body
+        t1 = time.monotonic()
         subprocess.run(["cansend", CHANNEL, f"180#{bad.hex()}"], check=True, timeout=30)
-        assert probe.wait_for(lambda: (bridge_status(probe, t0, "(brake_valve)") or {}).get("dropped.bad_crc", "0")
+        assert probe.wait_for(lambda: (bridge_status(probe, t1, "(brake_valve)") or {}).get("dropped.bad_crc", "0")
                               != "0", 10.0)
-        assert all(abs(m.data - 0.010) > 1e-9 for m in probe.since(brake.topic("pedal_travel"), t0))
+        assert int(bridge_status(probe, t1, "(brake_valve)")["frames_valid"]) == valid_before, \
+            "the frame with a bad CRC reached the valve"
     finally:
         if player is not None and player.poll() is None:
             player.kill()
@@ -349,8 +390,12 @@ def test_corrupt_stale_and_foreign_frames_are_dropped_counted_and_never_forwarde
 
     try:
         assert ecu.wait_status(BRAKE, lambda r: r.fault, 10.0)  # command timeout
-        before = bridge_status(probe, 0.0, "(brake_valve)") or {}
-        bus_before = bridge_status(probe, 0.0, f"bus socketcan {CHANNEL}") or {}
+        # counts from a report made after the ECU's last frame (nothing changes them until we send)
+        t_quiet = time.monotonic() + 1.0
+        assert probe.wait_for(lambda: bridge_status(probe, t_quiet, f"bus socketcan {CHANNEL}") is not None
+                              and bridge_status(probe, t_quiet, "(brake_valve)") is not None, 20.0)
+        before = bridge_status(probe, t_quiet, "(brake_valve)")
+        bus_before = bridge_status(probe, t_quiet, f"bus socketcan {CHANNEL}")
         # the counter after the ECU's last one: valid whether or not the (possibly lagging) bridge read
         # the ECU's last frames after its timeout reset the reference
         modulo = prof.new_counter_check().modulo
@@ -366,23 +411,24 @@ def test_corrupt_stale_and_foreign_frames_are_dropped_counted_and_never_forwarde
         raw = {"Crc": 0, "Counter": 0, "PedalTravel": 16000, "SupplyPressure": 37148}  # 0.016 m > 0.015 m
         bus.send(frame((c + 3) % modulo, brake.command.message.encode(raw, scaling=False, strict=False)))  # range
         bus.send(can.Message(arbitration_id=0x7AB, is_extended_id=False, data=bytes(8)))  # unknown ID
+        bus.send(can.Message(arbitration_id=0x181, is_extended_id=False, data=bytes(8)))  # a status ID
 
-        # in the one-CPU guest the (niced) bridge may read its socket a second late: wait until every
-        # frame is accounted for, i.e. every drop counted and the valid frame's marker forwarded
+        # the one-CPU guest may read the socket a second late: wait until every frame is accounted for,
+        # i.e. every drop counted and the one valid frame (the marker) taken into the valve's inbox
         def accounted() -> bool:
             v = bridge_status(probe, t0, "(brake_valve)") or {}
-            bus_values = bridge_status(probe, t0, f"bus socketcan {CHANNEL}") or {}
             return (all(int(v.get(f"dropped.{r}", 0)) > int(before.get(f"dropped.{r}", 0)) for r in (
                 "repeated_counter", "counter_jump", "bad_crc", "wrong_length", "out_of_range"))
-                and int(bus_values.get("dropped.unknown_id", 0)) > int(bus_before.get("dropped.unknown_id", 0))
-                and "unknown_id.0x7AB" in bus_values
-                and any(abs(m.data - marker) < 1e-9 for m in probe.since(brake.topic("pedal_travel"), t0)))
+                and int(v.get("frames_valid", 0)) == int(before.get("frames_valid", 0)) + 1)
 
         assert probe.wait_for(accounted, 15.0), (
-            bridge_status(probe, t0, "(brake_valve)"), bridge_status(probe, t0, f"bus socketcan {CHANNEL}"),
-            [m.data for m in probe.since(brake.topic("pedal_travel"), t0)][:10])
-        forwarded = [m.data for m in probe.since(brake.topic("pedal_travel"), t0)]
-        assert all(abs(v - 0.016) > 1e-9 for v in forwarded), "an out-of-range value was forwarded"
+            bridge_status(probe, t0, "(brake_valve)"), bridge_status(probe, t0, f"bus socketcan {CHANNEL}"))
+        # the kernel filters keep what is not our command ID out of the endpoint: never received, never counted
+        bus_values = bridge_status(probe, t0, f"bus socketcan {CHANNEL}") or {}
+        assert bus_values.get("receive_filters") == "0x180"
+        assert int(bus_values.get("dropped.unknown_id", 0)) == int(bus_before.get("dropped.unknown_id", 0))
+        assert int(bus_values.get("dropped.id_conflict", 0)) == int(bus_before.get("dropped.id_conflict", 0))
+
     finally:
         ecu.set_values(BRAKE, command_defaults(brake))
         ecu.start()
@@ -398,12 +444,9 @@ def test_command_timeout_publishes_the_fail_safe_and_sets_the_fault_bit(rig):
     try:
         for inst in insts:
             assert ecu.wait_status(inst.namespace, lambda r: r.fault, 5.0), "no Fault bit after the timeout"
-            name, value = next(iter(inst.fail_safe.items()))
-            topic = inst.topic(name)
-            assert probe.wait_for(lambda topic=topic, value=value: any(
-                abs(m.data - value) < 1e-12 for m in probe.since(topic, t_stop)), 5.0), \
-                f"{inst.namespace}: no fail-safe {name}={value} published"
-        # (how fast the valve then releases is the model's business: in this guest it ticks far below real time)
+        # the fail-safe went into the valve: the brake releases (in this guest's time: it is slow)
+        assert ecu.wait_status(BRAKE, lambda r: r.values["delivery_pressure"] < 101325.0 + 1 * 6894.76, 60.0), \
+            ecu.latest(BRAKE)
         # (the probe stamps a message when it takes it; in the one-CPU guest a diagnostics array published
         # before the stop can be taken a second later, so wait for the report rather than read one sample)
         def reported() -> bool:
@@ -437,7 +480,7 @@ def test_interface_down_and_up_while_running(rig):
         "bus_state") == "active", 15.0)
     values = bridge_status(probe, t_up + 1.0, f"bus socketcan {CHANNEL}")
     assert int(values["reconnects"]) >= 1
-    assert bridge.proc.poll() is None, "the bridge process died"
+    assert all(n.proc.poll() is None for n in nodes), "a valve node died"
 
 
 def _play(tmp_path, name: str, rate_hz: float, seconds: float) -> int:
@@ -495,13 +538,13 @@ def test_a_flood_of_ten_times_the_command_rate_keeps_the_valves_rate(rig, tmp_pa
     finally:
         ecu.set_values(BRAKE, command_defaults(brake))
         ecu.start()
-    # Under the flood the bridge may fall behind (this one-CPU guest takes ~500 frames/s; the host
+    # Under the flood the endpoint may fall behind (this one-CPU guest takes ~500 frames/s; the host
     # >10000, see `valve-emulators bench can`): frames it could not read in time are lost in the
     # socket and show up as counter errors, dropped and counted; nothing invalid is forwarded.
     lost_only = {"dropped.counter_jump", "dropped.repeated_counter"}
     assert set(nominal["dropped"]) <= lost_only and set(flood["dropped"]) <= lost_only, (nominal, flood)
     assert flood["valid"] + sum(flood["dropped"].values()) <= flood["sent"], flood
-    assert flood["valid"] > 0, f"the flooded bridge forwarded nothing: {flood}"
+    assert flood["valid"] > 0, f"the flooded endpoint took nothing: {flood}"
     # the valve's own rate holds: the status cycle, and the model keeps ticking. The tick rate is
     # a sanity bound only: this guest's one CPU is saturated by the valve alone, and the same
     # nominal-rate run measured 404 and 581 Hz in two runs, so a tighter ratio fails on noise

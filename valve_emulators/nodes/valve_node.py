@@ -456,6 +456,10 @@ def main(valve: str, argv: list[str] | None = None) -> int:
     except (ParameterError, MappingError) as exc:
         print(f"{valve}_node: {exc}", file=sys.stderr)
         return 2
+    except Exception:
+        if rclpy.ok():
+            raise
+        # SIGINT/SIGTERM shut the context down while the node was starting: a clean exit
     finally:
         if node is not None:
             node.destroy_node()

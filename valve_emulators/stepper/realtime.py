@@ -30,7 +30,9 @@ no other thread of the process can delay a tick by holding the GIL.
   back within one tick at once.
 * Watchdog: with ``CK_WD_TIMEOUT`` > 0, no event on a ``watched`` input for
   that long applies the ``safe`` inputs at the start of a tick (``CK_WD_TRIPPED``,
-  ``CK_WD_TRIPS``); the next watched event clears it.
+  ``CK_WD_TRIPS``); the next watched event clears it. An event feeds it with
+  the instant it arrived (its tick's start if its receive stamp is older: a
+  command relayed late is still a command arriving).
 
 Statistics go to ``hist`` (compute time per tick in microseconds, lag per tick
 in 1/:data:`LAG_BINS_PER_TICK` ticks; cumulative) and ``clock``; the
@@ -178,9 +180,10 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
             if u[idx] != ev_val[slot]:
                 restart_after_edge(ctl)  # noqa: F821
             u[idx] = ev_val[slot]
-            if watched[idx] != 0:
-                if t_recv > clock[CK_WD_LAST]:
-                    clock[CK_WD_LAST] = t_recv
+            if watched[idx] != 0:  # commands are arriving: fed by when it arrived, however old its stamp
+                arrived = t_recv if t_recv > start else start
+                if arrived > clock[CK_WD_LAST]:
+                    clock[CK_WD_LAST] = arrived
                 clock[CK_WD_TRIPPED] = 0
             clock[CK_LAST_EVENT] = t_recv
             clock[CK_EVENTS] += 1
