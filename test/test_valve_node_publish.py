@@ -43,7 +43,7 @@ def test_nothing_is_published_while_nobody_subscribes(node):
     """An idle node with nobody listening costs its model only: no samples reach the publish thread."""
     time.sleep(0.5)
     assert not any(node._pubs.live) and node.runtime.on_publish is None
-    node._pubs.pubs[0] = _BrokenPublisher()  # a subscriber appears (its matched event refreshes)
+    node._pubs.pubs[0] = _BrokenPublisher()  # a subscriber appears (the node notices within a second)
     node._pubs.refresh()
     deadline = time.monotonic() + 10.0
     while node.publish_errors == 0 and time.monotonic() < deadline:
@@ -55,7 +55,7 @@ def test_a_publish_error_is_counted_reported_and_the_thread_lives_on(node):
     assert node._pub_thread.is_alive()
     pub = node._pubs.pubs[0]
     node._pubs.pubs[0] = _BrokenPublisher()
-    node._pubs.refresh()  # (the matched event of a real subscriber does this)
+    node._pubs.refresh()  # (the once-a-second refresh does this for a real subscriber)
     deadline = time.monotonic() + 30.0
     while node.publish_errors < 3 and time.monotonic() < deadline:
         time.sleep(0.05)

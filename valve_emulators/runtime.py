@@ -152,6 +152,7 @@ class ValveRuntime:
         # the output thread: how late it hands a tick over (wake lateness + its own work)
         self._handovers = 0
         self._handover_sum = self._handover_max = 0
+        self._wake_late_sum = self._sink_sum = 0  # the delay's two parts: waking (the GIL, the CPU), the sinks
         self._handover_hist = np.zeros(256, dtype=np.int64)  # bins of 50 us
         self._last_outputs = self.stepper.outputs()
 
@@ -373,6 +374,7 @@ class ValveRuntime:
             wait = (target - time.monotonic_ns()) * 1e-9
             if wait > 0 and (self._sinks_changed.wait(wait) or self._stop.is_set()):
                 continue  # sinks or the grid changed: plan again
+            woke = time.monotonic_ns()
             newest = self._outputs.newest(clock)
             if newest is None:
                 continue
@@ -392,7 +394,10 @@ class ValveRuntime:
                 except Exception as exc:  # reported in diagnostics; the thread must live on
                     s.errors += 1
                     s.last_error = f"{type(exc).__name__}: {exc}"
-            late = time.monotonic_ns() - (int(clock[rt.CK_ORIGIN]) + k_due * period)
+            done = time.monotonic_ns()
+            late = done - (int(clock[rt.CK_ORIGIN]) + k_due * period)
+            self._wake_late_sum += max(0, woke - target)
+            self._sink_sum += done - woke
             self._handovers += 1
             self._handover_sum += late
             if late > self._handover_max:
@@ -484,8 +489,11 @@ class ValveRuntime:
         handover = {"output_handovers": self._handovers,
                     "output_delay_mean_us": self._handover_sum / handovers * 1e-3,
                     "output_delay_p99_us": rt.hist_percentile(self._handover_hist, 0.99) * 50.0,
-                    "output_delay_max_us": self._handover_max * 1e-3}
+                    "output_delay_max_us": self._handover_max * 1e-3,
+                    "output_wake_late_mean_us": self._wake_late_sum / handovers * 1e-3,
+                    "output_sinks_mean_us": self._sink_sum / handovers * 1e-3}
         self._handovers = self._handover_sum = self._handover_max = 0
+        self._wake_late_sum = self._sink_sum = 0
         self._handover_hist[:] = 0
         stats = self.stepper.stats()
         with self._lock:

@@ -44,7 +44,6 @@ import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -94,14 +93,16 @@ class _Publishers:
     ``rclpy`` serialises and hands a message to DDS even when no reader is
     matched; an idle node with nobody listening should cost its model only,
     so ``on_change(any_live)`` starts and stops the node's publish sink.
-    Match counts are refreshed by the publishers' ``matched`` events (in the
-    executor) and once a second.
+    Match counts are refreshed once a second (a new subscriber gets samples
+    within a second of matching; DDS discovery itself takes that long). Not
+    from the publishers' ``matched`` events: each is a waitable that the
+    executor rebuilds into its wait set in Python at every wake, which for
+    six valve nodes in one process cost 15 % of the GIL.
     """
 
     def __init__(self, node: Node, topics: list[tuple[str, type]], on_change: Any) -> None:
-        callbacks = PublisherEventCallbacks(matched=lambda _info: self.refresh())
         self._on_change = on_change
-        self.pubs = [node.create_publisher(mt, name, 10, event_callbacks=callbacks) for name, mt in topics]
+        self.pubs = [node.create_publisher(mt, name, 10) for name, mt in topics]
         self.types = [mt for _, mt in topics]
         self.live = [False] * len(self.pubs)
         self._any = None

@@ -20,7 +20,7 @@ from typing import Any
 
 from .config import RigSpec
 
-SWITCH_INTERVAL_S = 5e-5
+SWITCH_INTERVAL_S = 2e-4
 
 
 class InProcessHost:
@@ -57,7 +57,7 @@ class InProcessHost:
 
     def _spin(self) -> None:
         while self._running and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.1)
+            self.executor.spin_once(timeout_sec=1.0)
 
     def stop(self) -> None:
         self._running = False
