@@ -35,7 +35,7 @@ valves:
     command: BrakeValveCommand
     status: BrakeValveStatus
     fail_safe: {pedal_travel: 0.0}   # SIGNALS.md: pedal released
-    bench: {input: pedal_travel, low: 0.0, high: 0.0005, settle_s: 0.3}
+    bench: {input: pedal_travel, low: 0.0, high: 0.003, settle_s: 0.5}   # bench can: the step it times
   ehpv:
     command: EhpvCommand
     status: EhpvStatus
@@ -50,7 +50,7 @@ valves:
     command: EpvaCommand
     status: EpvaStatus
     fail_safe: {solenoid_1: 0.0, solenoid_2: 0.0}   # both solenoids off
-    bench: {input: supply_pressure, low: 2.0e+5, high: 2.5e+5, settle_s: 0.3}
+    bench: {input: solenoid_1, low: 0.0, high: 1.0, settle_s: 0.3}
 
 # One of each valve, each in a namespace of its own (two valves at the root
 # namespace would share topic names such as supply_pressure):

@@ -100,9 +100,13 @@ def test_nan_and_out_of_range_pedal_are_rejected_and_reported(running):
     hold_pedal(pedal, STEP_TRAVEL, 0.3)
     after = probe.latest("delivery_pressure").fluid_pressure
     assert abs(after - before) < 0.2 * PSI, "a rejected input changed the valve"
-    assert probe.wait_for(lambda: latest_diagnostics(probe, t0) is not None
-                          and latest_diagnostics(probe, t0).status[0].level == DiagnosticStatus.WARN
-                          and int(diagnostics_values(latest_diagnostics(probe, t0))["rejected_inputs"]) >= 4, 5.0)
+    def reported() -> bool:  # (the pedal stays commanded: this is about the rejections, not the watchdog)
+        pedal.publish(Float64(data=STEP_TRAVEL))
+        diag = latest_diagnostics(probe, t0)
+        return (diag is not None and diag.status[0].level == DiagnosticStatus.WARN
+                and int(diagnostics_values(diag)["rejected_inputs"]) >= 4)
+
+    assert probe.wait_for(reported, 5.0)
     diag = latest_diagnostics(probe, t0)
     values = diagnostics_values(diag)
     assert int(values["rejected_inputs"]) >= 4

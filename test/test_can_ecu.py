@@ -85,8 +85,11 @@ def test_ecu_frames_carry_an_incrementing_counter_and_a_valid_crc():
 
 @pytest.mark.parametrize("valve", sorted(VALVES))
 def test_the_bench_step_of_every_valve_is_visible_in_its_status(valve):
-    """The bench measures latency to the first changed status frame: the step must change it (offline)."""
+    """The bench measures latency to the first changed status frame and subtracts the model's own
+    response to the step (offline): the step must change the status for good, and soon against the
+    status cycle (the EPVA's solenoid needs ~3 ms to move the valve; the others respond in a tick)."""
     inst = next(i for i in load().instances if i.valve == valve)
     spec = inst.bench
-    ticks = model_response_ticks(inst, spec["input"], float(spec["low"]), float(spec["high"]), 1000.0)
-    assert ticks is not None and ticks <= 3, f"{valve}: the status changes only {ticks} ticks after the step"
+    for low, high in ((spec["low"], spec["high"]), (spec["high"], spec["low"])):
+        ticks = model_response_ticks(inst, spec["input"], float(low), float(high), 1000.0)
+        assert ticks is not None and ticks <= 10, f"{valve}: the status changes only {ticks} ticks after the step"

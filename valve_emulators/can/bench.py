@@ -59,7 +59,8 @@ def _parser() -> argparse.ArgumentParser:
 # -- offline: when can the status change at all? ---------------------------------------------
 def model_response_ticks(inst: InstanceConfig, signal: str, low: float, high: float, rate_hz: float,
                          max_ticks: int = 1000) -> int | None:
-    """Ticks after a mid-tick step ``low -> high`` until the quantised status differs (offline)."""
+    """Ticks after a mid-tick step ``low -> high`` until the quantised status differs (offline) and
+    stays different for a status cycle (a one-tick blip between two status frames is never on the bus)."""
     from ..stepper import FixedRateStepper
 
     model = create(inst.valve)
@@ -83,11 +84,15 @@ def model_response_ticks(inst: InstanceConfig, signal: str, low: float, high: fl
     for _ in range(3):
         st.tick(u0)
     before = payload()
+    hold = max(1, int(round(inst.statuses[0].cycle_s * rate_hz)))
     st.tick(events=[(st.time + 0.5 / rate_hz, u1)])
-    for k in range(1, max_ticks + 1):
-        if payload() != before:
-            return k
+    changed: list[bool] = []
+    for _ in range(max_ticks + hold):
+        changed.append(payload() != before)
         st.tick(u1)
+    for k in range(max_ticks):
+        if all(changed[k:k + hold]):
+            return k + 1
     return None
 
 
@@ -140,13 +145,15 @@ def _steady(ecu: EcuEmulator, ns: str, n: int = 5) -> dict[str, float] | None:
     return dict(hist[-1].values)
 
 
-def measure_latency(ecu: EcuEmulator, probe: _Probe, inst: InstanceConfig, samples: int) -> tuple[list[float], int]:
+def measure_latency(ecu: EcuEmulator, probe: _Probe, inst: InstanceConfig,
+                    samples: int) -> tuple[list[tuple[float, bool]], int]:
+    """``([(latency s, step up?), ...], unsteady)``: steps alternate between the ``bench:`` levels."""
     spec = inst.bench
     signal = spec.get("input") or inst.command.signals[0].topic
     low, high = float(spec.get("low", 0.0)), float(spec.get("high", 0.0))
     settle = float(spec.get("settle_s", 0.3))
     cycle = inst.command.cycle_s or 0.01
-    out: list[float] = []
+    out: list[tuple[float, bool]] = []
     unsteady = 0
     level = low
     ecu.set_values(inst.namespace, {signal: low})
@@ -166,7 +173,7 @@ def measure_latency(ecu: EcuEmulator, probe: _Probe, inst: InstanceConfig, sampl
         ecu.set_values(inst.namespace, {signal: target})
         lat = probe.wait(2.0)
         if lat is not None:
-            out.append(lat)
+            out.append((lat, target == high))
         level = target
     ecu.set_values(inst.namespace, command_defaults(inst))
     return out, unsteady
@@ -267,7 +274,9 @@ def main(argv: list[str] | None = None) -> int:
             rate = float(rv.settings.get("rate_hz") or create(rv.valve).node_defaults["rate_hz"].value)
             spec = inst.bench
             signal = spec.get("input") or inst.command.signals[0].topic
-            k = model_response_ticks(inst, signal, float(spec.get("low", 0.0)), float(spec.get("high", 0.0)), rate)
+            low, high = float(spec.get("low", 0.0)), float(spec.get("high", 0.0))
+            k = (model_response_ticks(inst, signal, low, high, rate),
+                 model_response_ticks(inst, signal, high, low, rate))
             print(f"{rv.namespace} ({rv.valve}): {args.samples} steps of {signal} {spec.get('low')} <-> "
                   f"{spec.get('high')} ...", flush=True)
             t_start = time.monotonic()
@@ -288,25 +297,30 @@ def main(argv: list[str] | None = None) -> int:
         if bus is not None:
             bus.shutdown()
         session.stop()
-    print("\n| instance | valve | step | samples | p50 ms | p99 ms | max ms | model response ms | emulator p99 ms "
+    print("\n| instance | valve | step | samples | p50 ms | p99 ms | max ms | model response up / down ms "
+          "| emulator p99 ms "
           "(latency - model) | goal: cycle + 2 ticks | mean split: model / hand-over (Python) / frame wait ms |")
     print("|" + "---|" * 11)
     for rv, inst, rate, signal, lat, unsteady, k in rows:
         cycle = inst.statuses[0].cycle_s
         goal = cycle + 2.0 / rate
-        model_s = (k - 0.5) / rate if k else float("nan")
+        # the model's own response (a step lands mid-tick on average): per direction of the step
+        response = [(kk - 0.5) / rate if kk else float("nan") for kk in k]
         if not lat:
-            print(f"| {rv.namespace} | {rv.valve} | {signal} | 0 | - | - | - | {model_s * 1e3:.2f} | - | "
+            print(f"| {rv.namespace} | {rv.valve} | {signal} | 0 | - | - | - | {response[0] * 1e3:.2f} | - | "
                   f"{goal * 1e3:.1f} ms: missed (no sample) | - |")
             continue
-        a = np.array(lat)
+        a = np.array([x for x, _ in lat])
+        own = np.array([response[0] if up else response[1] for _, up in lat])
+        model_s = float(own.mean())
         p50, p99, mx = np.percentile(a, 50), np.percentile(a, 99), a.max()
-        emulator = np.percentile(a - model_s, 99)
+        emulator = np.percentile(a - own, 99)
         ok = "met" if emulator <= goal and not unsteady and len(a) == args.samples else "missed"
         hand = delays.get(rv.namespace, float("nan"))
         wait = a.mean() - model_s - hand
         print(f"| {rv.namespace} | {rv.valve} | {signal} | {len(a)}{f' ({unsteady} unsteady)' if unsteady else ''} "
-              f"| {p50 * 1e3:.2f} | {p99 * 1e3:.2f} | {mx * 1e3:.2f} | {model_s * 1e3:.2f} ({k} ticks) "
+              f"| {p50 * 1e3:.2f} | {p99 * 1e3:.2f} | {mx * 1e3:.2f} | {response[0] * 1e3:.2f} / "
+              f"{response[1] * 1e3:.2f} ({k[0]} / {k[1]} ticks) "
               f"| {emulator * 1e3:.2f} | {goal * 1e3:.1f} ms: {ok} | {model_s * 1e3:.2f} / {hand * 1e3:.2f} / "
               f"{wait * 1e3:.2f} |")
     print("\n| offered frames/s | sent frames/s | received | dropped | lost |")

@@ -37,7 +37,7 @@ __all__ = ["FixedRateStepper", "TickStats", "OK", "CAPPED", "FAILED", "kernels_f
 _t.lu_factor = jit.njit(_t.lu_factor)
 _t.lu_solve = jit.njit(_t.lu_solve)
 _t.error_norm = jit.njit(_t.error_norm)
-_t.restart_after_edge = jit.njit(_t.restart_after_edge)
+_t.keep_step_after_split = jit.njit(_t.keep_step_after_split)
 
 
 @dataclass
@@ -64,9 +64,9 @@ def kernels_for(model_cls: type) -> Kernels:
         newton = jit.specialise(_t.newton_stage, tag, rhs=rhs)
         integ = jit.specialise(_t.integrate, tag, rhs=rhs, jacobian=jac, newton_stage=newton)
         run = jit.specialise(_run_ticks, tag, integrate=integ, output=model_cls.output,
-                             restart_after_edge=_t.restart_after_edge)
+                             keep_step_after_split=_t.keep_step_after_split)
         chunk = jit.specialise(_rt.rt_chunk, tag, integrate=integ, output=model_cls.output,
-                               restart_after_edge=_t.restart_after_edge)
+                               keep_step_after_split=_t.keep_step_after_split)
         ker = Kernels(integ, run, chunk, model_cls.output, rhs)
         _KERNELS[model_cls] = ker
     return ker
@@ -204,8 +204,6 @@ class FixedRateStepper:
         """
         t_end = self._t0 + (self._tick_index + 1) * self.dt
         if u is not None:
-            if not np.array_equal(self.u, u):
-                _t.restart_after_edge(self._ctl)  # as run() does for an input change at a tick start
             self.u[:] = u
         if not events:  # the node's common case: one compiled call
             rc = self._k.integrate(
@@ -225,10 +223,12 @@ class FixedRateStepper:
                 raise ValueError(f"event at {te} after the tick end {t_end}")
             if self.time + eps < te < t_end - eps:
                 worst = max(worst, self.advance(te))
-            if not np.array_equal(self.u, ue):
-                _t.restart_after_edge(self._ctl)
             self.u[:] = ue
+        split = self.time > t_end - self.dt + eps
+        h_keep = self._ctl[_t.CTL_H]
         worst = max(worst, self.advance(t_end))
+        if split:
+            _t.keep_step_after_split(self._ctl, h_keep)
         self._tick_index += 1
         self.time = t_end
         return worst

@@ -55,7 +55,7 @@ import numpy as np
 
 from .clock import monotonic_ns, sleep_until_ns  # noqa: F401  (globals of the template)
 from .ticks import EVENT_EPS
-from .trbdf2 import FAILED, OK
+from .trbdf2 import CTL_H, FAILED, OK
 
 # int64 ``clock`` vector shared with Python
 CK_ORIGIN = 0  # ns (CLOCK_MONOTONIC) of grid instant 0, the wall instant of model time t_base
@@ -152,7 +152,6 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
             for i in range(n_in):
                 if watched[i] != 0:
                     u[i] = safe[i]
-            restart_after_edge(ctl)  # noqa: F821
         ta = t_base + k * dt
         tb = t_base + (k + 1) * dt
         t = ta
@@ -177,8 +176,6 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
                     clock[CK_FAILED] += 1
                 t = te
             idx = ev_idx[slot]
-            if u[idx] != ev_val[slot]:
-                restart_after_edge(ctl)  # noqa: F821
             u[idx] = ev_val[slot]
             if watched[idx] != 0:  # commands are arriving: fed by when it arrived, however old its stamp
                 arrived = t_recv if t_recv > start else start
@@ -189,7 +186,10 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
             clock[CK_EVENTS] += 1
             tail += 1
         ev_ctr[1] = tail
+        h_keep = ctl[CTL_H]
         rc = integrate(x, u, p, t, tb, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+        if t > ta:
+            keep_step_after_split(ctl, h_keep)  # noqa: F821
         if rc > worst:
             worst = rc
         if rc == FAILED:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .trbdf2 import FAILED, OK
+from .trbdf2 import CTL_H, FAILED, OK
 
 #: events closer than this fraction of a tick to a tick boundary are on it
 EVENT_EPS = 1e-9
@@ -27,10 +27,6 @@ def run_ticks(
         ta = t0 + k * dt
         tb = t0 + (k + 1) * dt
         while j < n_ev and ev_t[j] <= ta + eps:
-            for i in range(u.shape[0]):
-                if u[i] != ev_u[j, i]:
-                    restart_after_edge(ctl)  # noqa: F821
-                    break
             u[:] = ev_u[j]
             j += 1
         t = ta
@@ -41,13 +37,12 @@ def run_ticks(
             if rc == FAILED:
                 x[:] = x_rest
             t = ev_t[j]
-            for i in range(u.shape[0]):
-                if u[i] != ev_u[j, i]:
-                    restart_after_edge(ctl)  # noqa: F821
-                    break
             u[:] = ev_u[j]
             j += 1
+        h_keep = ctl[CTL_H]
         rc = integrate(x, u, p, t, tb, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+        if t > ta:
+            keep_step_after_split(ctl, h_keep)  # noqa: F821
         worst = max(worst, rc)
         if rc == FAILED:
             x[:] = x_rest

@@ -72,7 +72,6 @@ FAILED = 2  # could not reach t1; ``x`` holds its value from t0
 JAC_MAX_AGE = 50
 NEWTON_KAPPA = 0.05  # Newton stops when the estimated error < KAPPA * tol
 FORCED_STEPS = 4  # after the cap, at most this many equal forced sub-steps
-RESTART_FRACTION = 0.125  # the first sub-step after an input edge, as a share of the largest
 
 # Work-array rows.
 _F0, _Z, _FZ, _Y, _FY, _C, _DX, _TMP, _ERR, _X0, _XP = range(11)
@@ -216,13 +215,10 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
     h_min = ctl[CTL_H_MIN]
     max_attempts = int(ctl[CTL_MAX_ATTEMPTS])
     maxit = int(ctl[CTL_NEWTON_MAXIT])
-    h_cap = ctl[CTL_H_MAX]  # the largest step of any interval: the proposal carried to the next one
-    h_max = h_cap
+    h_max = ctl[CTL_H_MAX]
     span = t1 - t0
     if span <= 0.0:
         return OK
-    if h_cap <= 0.0:
-        h_cap = span
     if h_max <= 0.0 or h_max > span:
         h_max = span
     f0 = work[_F0]
@@ -240,8 +236,8 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
 
     t = t0
     h = ctl[CTL_H]
-    if not (h > 0.0) or h > h_cap:
-        h = h_cap
+    if not (h > 0.0) or h > h_max:
+        h = h_max
     attempts = 0
     forced = False
     forced_left = 0
@@ -257,7 +253,9 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
                 forced_left = FORCED_STEPS
                 status = CAPPED
                 continue
-        h_step = h if h < h_max else h_max  # (the proposal h itself is kept for the next interval)
+            if h > h_max:
+                h = h_max
+        h_step = h
         last = False
         if h_step >= remaining * (1.0 - 1e-9) or (not forced and h_step * 1.05 >= remaining):
             h_step = remaining
@@ -342,18 +340,10 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
                     fac = min(fac, 1.0)  # no growth right after a rejection
                 if 1.0 <= fac <= 1.25:
                     fac = 1.0  # keep h (and the LU factors) when the gain is small
-                if not last:
+                if not last or h_step * fac < h:
                     h = h_step * fac
-                elif fac < 1.0:
-                    h = min(h, h_step * fac)  # even the interval's last piece was too long
-                else:
-                    # the last piece was cut short by the interval end (a tick end, an input
-                    # edge): it says nothing against the proposal h, which the next interval
-                    # starts from (a 1e-9 s piece before a tick end must not cost the next tick
-                    # a dozen sub-steps to grow back; after an edge the caller restarts)
+                elif fac > 1.0:
                     h = max(h, h_step * fac)
-                if h > h_cap:
-                    h = h_cap
             rejected_before = False
         else:
             stats[ST_REJECTED] += 1
@@ -368,19 +358,19 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
         for i in range(n):
             x[i] = x_start[i]
         ctl[CTL_JAC_OK] = 0.0
-        ctl[CTL_H] = h_cap
+        ctl[CTL_H] = h_max
         stats[ST_FAILED] += 1
         return FAILED
-    ctl[CTL_H] = min(h, h_cap)
+    ctl[CTL_H] = min(h, h_max)
     return status
 
 
-def restart_after_edge(ctl):  # pragma: no cover - compiled
-    """An input changed: the next sub-step is at most ``RESTART_FRACTION`` of the largest, as after any
-    discontinuity (the solution's derivatives jump there; the error control grows it back within a few)."""
-    h0 = RESTART_FRACTION * ctl[CTL_H_MAX]
-    if h0 > 0.0 and ctl[CTL_H] > h0:
-        ctl[CTL_H] = h0
+def keep_step_after_split(ctl, h_keep):  # pragma: no cover - compiled
+    """After a tick's last piece, cut short by the tick end after a split (an input edge inside the tick),
+    the next tick starts from the step size the error control had before that piece (``h_keep``), not
+    from the piece: a 1e-9 s piece before a tick end cost the next tick 17 sub-steps instead of 9."""
+    if ctl[CTL_H] < h_keep:
+        ctl[CTL_H] = h_keep
 
 
 def new_workspace(n: int) -> dict[str, np.ndarray]:
