@@ -357,3 +357,19 @@ def test_local_rig_drives_the_brake_valve_over_can(channel):
         finally:
             ecu.close()
             bus.shutdown()
+
+
+def test_outputs_in_flight_from_a_dead_node_do_not_clear_stale_on_either_path(rig):
+    """mark_down holds Stale against late outputs of the dead process: update_outputs and update_status alike."""
+    config, bridge, link, clock, bus = rig
+    bridge.update_outputs(BRAKE, {"delivery_pressure": 2.0e5, "delivery_flow": 0.0})
+    assert not bridge.status_flags(BRAKE)["stale"]
+    assert bridge.mark_down(BRAKE, hold_s=0.05)
+    assert bridge.status_flags(BRAKE)["stale"]
+    bridge.update_outputs(BRAKE, {"delivery_pressure": 2.1e5, "delivery_flow": 0.0})
+    bridge.update_status(BRAKE, "delivery_pressure", 2.2e5)  # (can_bridge_node's scalar-topic path)
+    bridge.update_status(BRAKE, "delivery_flow", 0.0)
+    assert bridge.status_flags(BRAKE)["stale"], "a dead node's late output cleared Stale"
+    clock.t += 0.06  # the hold is over: the restarted node's outputs clear it
+    bridge.update_status(BRAKE, "delivery_pressure", 2.3e5)
+    assert not bridge.status_flags(BRAKE)["stale"]

@@ -326,12 +326,16 @@ def main(argv: list[str] | None = None) -> int:
     print("\n| offered frames/s | sent frames/s | received | dropped | lost |")
     print("|---|---|---|---|---|")
     sustained = 0.0
+    sender_limited = False
     for r in fps_rows:
         print(f"| {r['offered_fps']:g} | {r['achieved_fps']:.0f} | {r['received']} | {r['dropped']} | {r['lost']} |")
-        if r["lost"] == 0 and r["dropped"] == 0 and r["achieved_fps"] >= 0.95 * r["offered_fps"]:
+        if r["lost"] == 0 and r["dropped"] == 0:
             sustained = max(sustained, r["achieved_fps"])
-    print(f"\nsustained without drops: {sustained:.0f} command frames/s (on top of the rig's own traffic at its "
-          f"DBC cycles)")
+            sender_limited |= r["achieved_fps"] < 0.95 * r["offered_fps"]
+    limit = (" (the sender's limit: it could not offer more; nothing was lost at that rate)"
+             if sender_limited else "")
+    print(f"\nsustained without a frame lost or dropped: {sustained:.0f} command frames/s{limit}, on top of the "
+          f"rig's own traffic at its DBC cycles")
     return 0
 
 
