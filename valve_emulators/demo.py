@@ -395,7 +395,6 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
     process). The recorded outputs are what the status frames carry (DBC
     scaling and all); every frame sent and received is kept for ``--check``.
     """
-    from .can.ecu import EcuEmulator
     from .rig.config import load_rig
     from .rig.session import RigSession
 
@@ -410,12 +409,10 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
     session = RigSession(rig, log_dir)
     print(f"CAN: {session.description}", flush=True)
     print(f"rig {rig_file}: " + ", ".join(f"{inst.namespace} ({inst.valve})" for inst in rig.valves), flush=True)
-    bus = ecu = None
     tty = sys.stdout.isatty()
     try:
         session.start()
-        bus = session.open_bus()
-        ecu = EcuEmulator(bus, session.config, record=True)
+        ecu = session.open_ecu(record=True)
         config = session.config
         recs = []
         for inst in rig.valves:
@@ -464,10 +461,6 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
                                    t0_wall)
         return CanRun(recs, session.description, sent, statuses, config, rig)
     finally:
-        if ecu is not None:
-            ecu.close()
-        if bus is not None:
-            bus.shutdown()
         session.stop()
 
 

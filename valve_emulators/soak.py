@@ -138,7 +138,6 @@ def _values(status: Any, keys: tuple[str, ...]) -> dict[str, float]:
 def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
              log_dir: Path = Path("rig_logs/soak"), quiet: bool = False) -> tuple[list[NodeSamples], str]:
     """Run the soak; returns the samples of every node and where it ran."""
-    from .can.ecu import EcuEmulator
     from .demo import SCRIPTS
     from .models import create
     from .rig.session import RigSession
@@ -151,12 +150,10 @@ def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
         samples.append(NodeSamples(inst.node_name, inst.namespace, inst.valve, rate))
     if not quiet:
         print(f"soak: {session.description}", flush=True)
-    bus = ecu = None
     tty = sys.stdout.isatty()
     try:
         session.start()
-        bus = session.open_bus()
-        ecu = EcuEmulator(bus, session.config)
+        ecu = session.open_ecu()
         for s in samples:
             ecu.set_values(s.namespace, SCRIPTS[s.valve].commands(0.0))
             s.status_cycle_s = session.config.instance(s.namespace).statuses[0].cycle_s
@@ -226,10 +223,6 @@ def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
             print()
         return samples, session.description
     finally:
-        if ecu is not None:
-            ecu.close()
-        if bus is not None:
-            bus.shutdown()
         session.stop()
 
 
@@ -283,6 +276,9 @@ def goals_met(s: NodeSamples) -> list[str]:
         missed.append("Fault/Stale")
     if s.delta("dropped") or s.commands_sent != s.commands_received or sum(s.status_errors.values()):
         missed.append("frames")
+    window = s.cpu[-1][0] - s.cpu[0][0] if len(s.cpu) > 1 else 0.0
+    if window and s.status_frames < 0.99 * window / s.status_cycle_s:
+        missed.append("status cycle")  # frames the valve never sent: its output thread woke a cycle late
     return missed
 
 

@@ -259,11 +259,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     fps_rows = []
     delays: dict[str, float] = {}
-    bus = ecu = None
     try:
         session.start()
-        bus = session.open_bus()
-        ecu = EcuEmulator(bus, session.config, history=50, record=True)
+        ecu = session.open_ecu(history=50, record=True)
         ecu.start()
         session.wait_live(ecu, 300.0)
         probe = _Probe(ecu)
@@ -292,10 +290,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"valve-emulators: error: {exc}", file=sys.stderr)
         return 1
     finally:
-        if ecu is not None:
-            ecu.close()
-        if bus is not None:
-            bus.shutdown()
         session.stop()
     print("\n| instance | valve | step | samples | p50 ms | p99 ms | max ms | model response up / down ms "
           "| emulator p99 ms "

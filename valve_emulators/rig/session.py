@@ -4,8 +4,7 @@
 
     with RigSession(load_rig("rig_default.yaml"), Path("logs")) as rig:
         print(rig.description)
-        bus = rig.open_bus()                       # the rig's bus, for the ECU
-        ecu = EcuEmulator(bus, rig.config)
+        ecu = rig.open_ecu()                       # an ECU on the rig's bus (closed with the rig)
         ecu.start()
         rig.wait_live(ecu, timeout=300.0)
 
@@ -57,6 +56,7 @@ class RigSession:
         self.host: Any = None
         self.bridge_thread: Any = None
         self.monitor: Any = None
+        self._ecu: Any = None
         n = len(rig.valves)
         if one_process:
             self.description = (f"{n} valve nodes in this process (one ROS context), each its own CAN endpoint "
@@ -104,6 +104,11 @@ class RigSession:
         return self
 
     def stop(self) -> None:
+        """Stop the ECU (:meth:`open_ecu`), its bus, the monitor, the nodes."""
+        ecu, self._ecu = self._ecu, None
+        if ecu is not None:
+            ecu.close()
+            ecu.bus.shutdown()
         if self.monitor is not None:
             self.monitor.close()
             self.monitor = None
@@ -129,6 +134,14 @@ class RigSession:
         from ..can.bus import open_python_can_bus
 
         return open_python_can_bus(self.interface, self.channel, **kwargs)
+
+    def open_ecu(self, **ecu_options: Any) -> Any:
+        """An :class:`~valve_emulators.can.ecu.EcuEmulator` for the rig's instances on the rig's bus
+        (``ecu_options``: ``history``, ``record``); :meth:`stop` closes it and its bus."""
+        from ..can.ecu import EcuEmulator
+
+        self._ecu = EcuEmulator(self.open_bus(), self.config, **ecu_options)
+        return self._ecu
 
     def poll(self) -> list[str]:
         """Supervisor events (restarts, deaths); none in one process."""
