@@ -36,7 +36,7 @@ def test_demo_runs_every_valve_node_and_writes_csv_and_png(tmp_path, capsys):
     png = out / "demo.png"
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
     # driven over CAN, and it says on which bus
-    assert "commands over CAN" in printed and "CAN: " in printed
+    assert "commands over CAN" in printed and "CAN: " in printed and "its own CAN endpoint" in printed
     assert ("SocketCAN interface vcan0" in printed) or ("python-can virtual bus" in printed)
 
 
@@ -56,3 +56,17 @@ def test_demo_in_process_needs_no_ros(tmp_path):
     assert main(["demo", "brake_valve", "--duration", "3", "--out", str(out), "--in-process"]) == 0
     trace = read_csv(out / "demo_brake_valve.csv")
     assert trace.columns["delivery_pressure"].max() > 101325.0  # the apply ramp started at 1 s
+
+
+@pytest.mark.skipif(importlib.util.find_spec("rclpy") is None, reason="needs rclpy")
+def test_the_rig_emulates_the_offline_physics_on_a_short_run(tmp_path):
+    """demo --check on 8 s of the default rig's brake valves, EHPVs and servo valve: every status frame
+    against `simulate` of the recorded commands. The 30 s demo is graded at 1 % of each signal's range
+    (README: met for these valves, missed for the EPVA); 8 s is graded at 2 %, since the brake valve's
+    delivery flow spans only a fifth of its 30 s range in the first 8 s (1.2-1.4 % in two runs here)."""
+    from valve_emulators import demo
+
+    written = demo.run(["brake_valve", "ehpv", "servo_valve"], tmp_path / "demo", duration=8.0, check_goal=0.02)
+    report = next(p for p in written if p.name == "demo_check.md").read_text()
+    assert "missed" not in report, report
+    assert report.count("| met |") == 13, report  # 2 x 2 brake, 2 x 3 EHPV, 3 servo signals

@@ -520,8 +520,8 @@ def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_p
         print("mode: in-process (ValveRuntime, no ROS)")
         recs = _run_in_process(scripts, total, tick)
     else:
-        how = "commands over CAN through the bridge" if via == "can" else "commands on the ROS topics"
-        print(f"mode: one node process per valve, {how}, ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, "
+        how = "commands over CAN from an ECU emulator" if via == "can" else "commands on the ROS topics"
+        print(f"mode: {how}, ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, "
               f"discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
         if via == "can":
             can_run = _run_over_can(scripts, total, tick, out_dir)
