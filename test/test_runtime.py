@@ -150,3 +150,56 @@ def test_a_failed_tick_resets_to_rest_once_and_the_next_ticks_go_on(brake):
     assert np.all(np.isfinite(st.state))
     rest = brake.rest_state(brake.default_inputs())
     assert not np.allclose(st.state, rest), "the ticks after the failure are kept (the pedal moved the valve)"
+
+
+def test_the_runtimes_of_a_process_share_one_output_thread_and_each_gets_its_rate(brake):
+    """Two valves at 100 and 50 Hz hand-overs: one thread serves both; a stopped one is no longer served."""
+    import threading
+
+    from valve_emulators.process import OutputThread
+
+    seen: dict[str, list[tuple[float, str]]] = {"a": [], "b": []}
+
+    def sink(key: str):
+        return lambda t, y: seen[key].append((t, threading.current_thread().name))
+
+    a = ValveRuntime(brake, rate_hz=1000.0, publish_rate_hz=100.0, input_timeout_s=10.0, on_publish=sink("a"))
+    b = ValveRuntime(brake, rate_hz=1000.0, publish_rate_hz=50.0, input_timeout_s=10.0, on_publish=sink("b"))
+    a.start()
+    b.start()
+    try:
+        time.sleep(1.0)
+        b.stop()
+        n_b = len(seen["b"])
+        time.sleep(0.3)
+        assert len(seen["b"]) == n_b, "a stopped runtime is not served"
+        assert OutputThread.shared().serving(a) and not OutputThread.shared().serving(b)
+    finally:
+        a.stop()
+        b.stop()
+    assert 80 <= len([t for t, _ in seen["a"] if t <= 1.0]) <= 102
+    assert 40 <= n_b <= 52
+    threads = {name for log in seen.values() for _, name in log}
+    assert threads == {"valve-output"}, threads
+    for t in (0.5, 1.0):  # the thread ends with its last runtime and starts again with the next one
+        deadline = time.monotonic() + t
+        while OutputThread.shared().thread is not None and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert OutputThread.shared().thread is None
+
+
+def test_full_garbage_collections_are_off_while_a_runtime_runs_and_back_after(brake):
+    import gc
+
+    from valve_emulators.process import gc_status
+
+    before = gc.get_threshold()
+    runtime = ValveRuntime(brake, rate_hz=1000.0, publish_rate_hz=10.0, input_timeout_s=10.0)
+    runtime.start()
+    try:
+        assert gc_status()["gc_full_collections_off"] is True
+        assert gc.get_threshold()[2] > 10**6 and gc.get_freeze_count() > 0
+        assert runtime.diagnostics().values["gc_full_collections_off"] == "True"
+    finally:
+        runtime.stop()
+    assert gc.get_threshold() == before and gc.get_freeze_count() == 0

@@ -76,3 +76,11 @@ def test_a_publish_error_is_counted_reported_and_the_thread_lives_on(node):
     n = node.publish_errors
     time.sleep(0.5)
     assert node.publish_errors == n
+
+
+def test_the_output_publishers_add_no_waitables_to_the_executor(node):
+    """rclpy gives a publisher two event handlers by default; the executor rebuilds each into its wait set
+    at every wake (for six nodes in one process: 166 of 212 waitables). The output publishers carry none."""
+    assert len(node._pubs.pubs) == len(node.runtime.model.output_names()) + 1  # one per output, the vector
+    assert all(not p.event_handlers for p in node._pubs.pubs)
+    assert len(list(node.waitables)) <= 12, [type(w).__name__ for w in node.waitables]

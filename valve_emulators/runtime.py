@@ -11,10 +11,13 @@ and two threads:
   parameter or rate change, or to stop. No other thread of the process (a
   CAN receive thread, the ROS executor, a second valve, an ECU emulator)
   can delay a tick by holding the GIL;
-* the **output thread** wakes on the same grid at the instants its sinks are
-  due (the node's topic publisher, a CAN endpoint's status frames), takes
-  the newest tick's outputs from the ring and hands them over. If it is
-  late, only that hand-over is late; the model is not.
+* the **output thread** (one per process, shared by its runtimes:
+  :class:`~valve_emulators.process.OutputThread`) wakes on the grid at the
+  instants a sink is due (the node's topic publisher, a CAN endpoint's status
+  frames), takes the newest tick's outputs from the ring and hands them over.
+  If it is late, only that hand-over is late; the model is not. While a
+  runtime runs, the process's full garbage collections are off
+  (:func:`~valve_emulators.process.quiet_gc`).
 
 **Model time is wall time.** Model time ``t`` stands for the wall instant
 :meth:`wall_time` ``(t)``; a tick runs once its end has passed. A thread that
@@ -36,7 +39,6 @@ this one class.
 
 from __future__ import annotations
 
-import ctypes
 import os
 import threading
 import time
@@ -47,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from .models.base import ValveModel
+from .process import OutputThread, gc_status, normal_gc, quiet_gc, timer_slack_1us
 from .stepper import FixedRateStepper
 from .stepper import realtime as rt
 
@@ -54,8 +57,6 @@ OK_LEVEL, WARN_LEVEL, ERROR_LEVEL = 0, 1, 2
 DEFAULT_MAX_CATCH_UP_S = 0.1
 #: the output thread wakes this long after a due grid instant (the tick ending there is done by then)
 OUTPUT_DELAY_S = 100e-6
-MAX_PLAN_S = 0.05  # the output thread looks at its sinks (added, removed, re-rated) at least this often
-_PR_SET_TIMERSLACK = 29
 
 #: ``callback(model_time, outputs)``: ``outputs`` belongs to the callee
 OutputSink = Callable[[float, np.ndarray], None]
@@ -79,14 +80,6 @@ class _Sink:
         self.next_k = 0
         self.errors = 0
         self.last_error = ""
-
-
-def _timer_slack_1us() -> None:
-    """Wake-ups 1 us after the deadline instead of the default 50 us slack (this thread)."""
-    try:
-        ctypes.CDLL(None).prctl(_PR_SET_TIMERSLACK, 1000, 0, 0, 0)
-    except (OSError, AttributeError):
-        pass
 
 
 class ValveRuntime:
@@ -132,9 +125,10 @@ class ValveRuntime:
         self._publish_sink: _Sink | None = None
         self._publish_rate_hz = float(publish_rate_hz)
         self._thread: threading.Thread | None = None
-        self._pump_thread: threading.Thread | None = None
+        self._output_thread = OutputThread.shared()
+        self._delay_ns = int(OUTPUT_DELAY_S * 1e9)
+        self._retry_ns = 0
         self._stop = threading.Event()
-        self._sinks_changed = threading.Event()
         # the grid: tick k of the stepper is the wall interval origin + [k, k+1] period
         self._clock = rt.new_clock(self._period_ns(), time.monotonic_ns(), self._max_late_ticks())
         self._t_base = self.stepper.time
@@ -247,7 +241,7 @@ class ValveRuntime:
         if self._publish_sink is not None:
             self._publish_sink.rate_hz = self._publish_rate_hz
             self._publish_sink.every = self._every(self._publish_rate_hz)
-            self._sinks_changed.set()
+            self._output_thread.changed.set()
 
     def _every(self, rate_hz: float) -> int:
         return max(1, int(round(self.stepper.rate_hz / float(rate_hz))))
@@ -263,13 +257,13 @@ class ValveRuntime:
         sink = _Sink(rate_hz, self._every(rate_hz), callback, name)
         with self._lock:
             self._sinks = [*self._sinks, sink]
-        self._sinks_changed.set()
+        self._output_thread.changed.set()
         return sink
 
     def remove_sink(self, sink: _Sink) -> None:
         with self._lock:
             self._sinks = [s for s in self._sinks if s is not sink]
-        self._sinks_changed.set()
+        self._output_thread.changed.set()
 
     def stage_model(self, model: ValveModel) -> None:
         """Swap in a model with new parameters within a tick (state kept)."""
@@ -302,7 +296,7 @@ class ValveRuntime:
         for sink in self._sinks:
             sink.every = self._every(sink.rate_hz)
             sink.next_k = 0
-        self._sinks_changed.set()
+        self._output_thread.changed.set()
         return True
 
     def _regrid(self, origin_ns: int) -> None:
@@ -340,7 +334,7 @@ class ValveRuntime:
 
     # -- the threads -------------------------------------------------------------------
     def _loop(self) -> None:
-        _timer_slack_1us()
+        timer_slack_1us()
         if self.realtime_priority > 0:
             try:  # this thread only (pid 0 = the calling thread on Linux)
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
@@ -360,56 +354,52 @@ class ValveRuntime:
             self.stepper.realtime_chunk(clock, self._t_base, self.inbox, self._hist, timespec,
                                         self._watched, self._safe, self._outputs)
 
-    def _pump(self) -> None:
-        """The output thread: the newest tick's outputs to every sink when it is due."""
-        _timer_slack_1us()
+    def _due_ns(self) -> int | None:
+        """When the output thread (:class:`~valve_emulators.process.OutputThread`) next serves this runtime."""
+        sinks = self._sinks
+        if not sinks:
+            return None
         clock = self._clock
-        delay_ns = int(OUTPUT_DELAY_S * 1e9)
-        while not self._stop.is_set():
-            sinks = self._sinks
-            self._sinks_changed.clear()
-            if not sinks:
-                self._sinks_changed.wait(MAX_PLAN_S)
+        k_due = min(s.next_k for s in sinks)
+        target = int(clock[rt.CK_ORIGIN]) + k_due * int(clock[rt.CK_PERIOD]) + self._delay_ns
+        return max(target, self._retry_ns)
+
+    def _serve(self, woke: int) -> None:
+        """The newest tick's outputs to every sink that is due (the output thread, at ``woke``)."""
+        sinks = self._sinks
+        if not sinks:
+            return
+        clock = self._clock
+        period = int(clock[rt.CK_PERIOD])
+        k_due = min(s.next_k for s in sinks)
+        grid = int(clock[rt.CK_ORIGIN]) + k_due * period
+        newest = self._outputs.newest(clock)
+        k = -1 if newest is None else int(round((newest[1] - self._t_base) / self.stepper.dt))
+        if k < k_due:  # that tick is not done yet: look again shortly
+            self._retry_ns = woke + min(period, 1_000_000)
+            return
+        self._retry_ns = 0
+        _seq, t, y = newest
+        self._last_outputs = y
+        for s in sinks:
+            if s.next_k > k:
                 continue
-            k_due = min(s.next_k for s in sinks)
-            period = int(clock[rt.CK_PERIOD])
-            target = int(clock[rt.CK_ORIGIN]) + k_due * period + delay_ns
-            wait = (target - time.monotonic_ns()) * 1e-9
-            if wait > 0:
-                # a plain sleep: on this class of machine it costs ~55 us of CPU per wake, a timed
-                # Event.wait ~95 us; sink or grid changes are seen within MAX_PLAN_S
-                time.sleep(min(wait, MAX_PLAN_S))
-                if wait > MAX_PLAN_S or self._sinks_changed.is_set() or self._stop.is_set():
-                    continue  # plan again
-            woke = time.monotonic_ns()
-            newest = self._outputs.newest(clock)
-            if newest is None:
-                continue
-            _seq, t, y = newest
-            k = int(round((t - self._t_base) / self.stepper.dt))
-            if k < k_due:  # that tick is not done yet
-                time.sleep(min(period * 1e-9, 0.001))
-                continue
-            self._last_outputs = y
-            for s in sinks:
-                if s.next_k > k:
-                    continue
-                s.next_k = (k // s.every + 1) * s.every
-                try:
-                    s.callback(t, y)
-                except Exception as exc:  # reported in diagnostics; the thread must live on
-                    s.errors += 1
-                    s.last_error = f"{type(exc).__name__}: {exc}"
-            done = time.monotonic_ns()
-            late = done - (int(clock[rt.CK_ORIGIN]) + k_due * period)
-            self._wake_late_sum += max(0, woke - target)
-            self._sink_sum += done - woke
-            self._handovers += 1
-            self._handover_sum += late
-            if late > self._handover_max:
-                self._handover_max = late
-            b = late // 50_000
-            self._handover_hist[b if b < 255 else 255] += 1
+            s.next_k = (k // s.every + 1) * s.every
+            try:
+                s.callback(t, y)
+            except Exception as exc:  # reported in diagnostics; the thread must live on
+                s.errors += 1
+                s.last_error = f"{type(exc).__name__}: {exc}"
+        done = time.monotonic_ns()
+        late = done - grid
+        self._wake_late_sum += max(0, woke - grid - self._delay_ns)
+        self._sink_sum += done - woke
+        self._handovers += 1
+        self._handover_sum += late
+        if late > self._handover_max:
+            self._handover_max = late
+        b = late // 50_000
+        self._handover_hist[b if b < 255 else 255] += 1
 
     def start(self) -> None:
         if self._thread is not None:
@@ -422,19 +412,20 @@ class ValveRuntime:
         self._mark = self._marks(now)
         for s in self._sinks:
             s.next_k = 0
+        self._retry_ns = 0
+        quiet_gc()
         self._thread = threading.Thread(target=self._loop, name=f"{self.model.name}-rt", daemon=True)
         self._thread.start()
-        self._pump_thread = threading.Thread(target=self._pump, name=f"{self.model.name}-out", daemon=True)
-        self._pump_thread.start()
+        self._output_thread.add(self)
 
     def stop(self) -> None:
         self._stop.set()
         self._clock[rt.CK_STOP] = 1
-        self._sinks_changed.set()
-        for thread in (self._thread, self._pump_thread):
-            if thread is not None:
-                thread.join(timeout=5.0)
-        self._thread = self._pump_thread = None
+        self._output_thread.remove(self)
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+            normal_gc()
 
     @property
     def running(self) -> bool:
@@ -556,6 +547,7 @@ class ValveRuntime:
             "compute_headroom": period_ns / max(mean_step, 1.0),
             "model_cpu_percent": 100.0 * step_sum * 1e-9 / elapsed,
             **handover,
+            **gc_status(),
             "input_events": int(c[rt.CK_EVENTS]),
             "late_input_events": new["ev_late"],
             "late_input_event_max_us": ev_late_max * 1e-3,

@@ -44,6 +44,7 @@ import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -97,12 +98,17 @@ class _Publishers:
     within a second of matching; DDS discovery itself takes that long). Not
     from the publishers' ``matched`` events: each is a waitable that the
     executor rebuilds into its wait set in Python at every wake, which for
-    six valve nodes in one process cost 15 % of the GIL.
+    six valve nodes in one process cost 15 % of the GIL. For the same reason
+    the output publishers carry no event handlers (rclpy gives every
+    publisher two by default, incompatible QoS and incompatible type: 166 of
+    the 212 waitables of the default rig's six nodes); a subscriber with an
+    incompatible QoS still hears of it from its own side.
     """
 
     def __init__(self, node: Node, topics: list[tuple[str, type]], on_change: Any) -> None:
         self._on_change = on_change
-        self.pubs = [node.create_publisher(mt, name, 10) for name, mt in topics]
+        quiet = PublisherEventCallbacks(use_default_callbacks=False)
+        self.pubs = [node.create_publisher(mt, name, 10, event_callbacks=quiet) for name, mt in topics]
         self.types = [mt for _, mt in topics]
         self.live = [False] * len(self.pubs)
         self._any = None
