@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import textwrap
 
+import cantools.j1939
 import pytest
 import yaml
 
-from valve_emulators.can.dbc import FLAG_SIGNALS, camel, snake
-from valve_emulators.can.mapping import MappingError, default_mapping_path, load, parse
+from valve_emulators.can.dbc import FLAG_SIGNALS, DbcError, camel, is_j1939, j1939_describe, j1939_frame_id, snake
+from valve_emulators.can.mapping import MappingError, default_mapping_path, further_instance_offset, load, parse
 from valve_emulators.models import VALVES, model_class
 
 SIGNALS_MD = {  # SIGNALS.md: every valve's inputs and first outputs, fail-safe
@@ -105,6 +106,43 @@ def test_shipped_ids_are_unique_and_one_valve_uses_extended_ids(config):
     assert epva.command.frame_id == 0x0CEF9000 and epva.statuses[0].frame_id == 0x0CFF4090
 
 
+def test_the_29_bit_frames_are_j1939_parameter_groups_and_keep_their_ids(config):
+    frames = [f for i in config.instances for f in [i.command, *i.statuses]]
+    j1939 = [f for f in frames if is_j1939(f.message)]
+    assert [f.name for f in j1939] == ["EpvaCommand", "EpvaStatus"]  # VFrameFormat J1939PG
+    assert all(f.is_extended for f in j1939) and not any(f.is_extended for f in frames if f not in j1939)
+    cmd, st = (cantools.j1939.frame_id_unpack(f.frame_id) for f in j1939)
+    assert (cmd.priority, cmd.pdu_format, cmd.pdu_specific, cmd.source_address) == (3, 0xEF, 0x90, 0x00)
+    assert (st.priority, st.pdu_format, st.pdu_specific, st.source_address) == (3, 0xFF, 0x40, 0x90)
+    assert cantools.j1939.frame_id_pack(3, 0, 0, 0xEF, 0x90, 0x00) == j1939[0].frame_id == 0x0CEF9000
+    assert j1939_describe(0x0CEF9000) == "priority 3, PGN 0xEF00, DA 0x90, SA 0x00"
+    assert j1939_describe(0x0CFF4090) == "priority 3, PGN 0xFF40, SA 0x90"
+
+
+def test_j1939_addresses_are_packed_by_cantools(config):
+    assert j1939_frame_id(0x0CEF9000, destination=0x91) == 0x0CEF9100
+    assert j1939_frame_id(0x0CFF4090, source=0x91) == 0x0CFF4091
+    with pytest.raises(DbcError, match="PDU2"):
+        j1939_frame_id(0x0CFF4090, destination=0x91)  # a broadcast group has no destination
+    with pytest.raises(DbcError, match="0..255|255"):
+        j1939_frame_id(0x0CFF4090, source=0x100)
+    epva = config.instance("/epva")
+    assert further_instance_offset(epva, 1) == {"command": 0x100, "status": 1}
+    assert further_instance_offset(epva, 3) == {"command": 0x300, "status": 3}
+    assert further_instance_offset(config.instance("/brake_valve"), 2) == 4  # 11-bit: the next pairs of IDs
+    with pytest.raises(MappingError, match="J1939 address"):
+        further_instance_offset(epva, 0x70)  # source 0x90 + 0x70 > 0xFF
+
+
+def test_soak_rig_copies_the_epva_at_the_next_j1939_addresses():
+    from valve_emulators.soak import soak_rig
+
+    rig = soak_rig(("epva", "brake_valve"), copies=3)
+    cfg = load(rig.can_bridge.mapping)
+    ids = [(i.command.frame_id, i.statuses[0].frame_id) for i in cfg.instances if i.valve == "epva"]
+    assert ids == [(cantools.j1939.frame_id_pack(3, 0, 0, 0xEF, 0x90 + k, 0), 0x0CFF4090 + k) for k in range(3)]
+
+
 def _rig(extra: str) -> dict:
     base = yaml.safe_load(default_mapping_path().read_text())
     base["instances"] = yaml.safe_load(textwrap.dedent(extra))
@@ -138,6 +176,8 @@ def test_two_brake_valves_and_four_ehpvs_are_only_configuration():
     ("[{namespace: '/1a', valve: brake_valve}]", "invalid ROS namespace"),
     ("[{namespace: /a, valve: brake_valve, offset: 2}]", "unknown key"),
     ("[]", "no instances"),
+    ("[{namespace: /a, valve: epva, id_offset: {status: 0x100}}]", "another J1939 parameter group"),
+    ("[{namespace: /a, valve: epva, id_offset: 0x10000}]", "another J1939 parameter group"),
 ])
 def test_bad_mappings_are_refused_with_a_reason(instances, message):
     with pytest.raises(MappingError, match=message):

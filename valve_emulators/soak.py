@@ -102,8 +102,12 @@ def soak_rig(valves: tuple[str, ...], realtime_priority: int = 50, copies: int =
 
     import yaml
 
+    from .can.mapping import further_instance_offset
+    from .can.mapping import load as load_mapping
     from .params import config_dir
 
+    shipped = load_mapping()
+    first = {inst.valve: inst.namespace for inst in reversed(shipped.instances)}
     extra = {"realtime_priority": float(realtime_priority)} if realtime_priority else {}
     entries, instances = [], []
     count: dict[str, int] = {}
@@ -114,9 +118,8 @@ def soak_rig(valves: tuple[str, ...], realtime_priority: int = 50, copies: int =
             k = count.get(v, 0)
             count[v] = k + 1
             entry: dict[str, Any] = {"namespace": ns, "valve": v}
-            if k:
-                # 29-bit J1939 (EPVA): the next destination / source address; 11-bit: the next pair of IDs
-                entry["id_offset"] = {"command": 0x100 * k, "status": k} if v == "epva" else 2 * k
+            if k:  # J1939 (EPVA): the next destination / source address; 11-bit: the next pair of IDs
+                entry["id_offset"] = further_instance_offset(shipped.instance(first[v]), k)
             instances.append(entry)
     mapping = Path(tempfile.mkdtemp(prefix="soak_")) / "can_mapping.yaml"
     mapping.write_text(yaml.safe_dump({"extends": str(config_dir() / "can_bridge.yaml"), "instances": instances}))

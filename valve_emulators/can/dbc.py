@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import cantools
+import cantools.j1939
 
 from ..params import config_dir
 
@@ -128,6 +129,39 @@ def value_signals(message: Any, reserved: tuple[str, ...]) -> list[SignalSpec]:
         out.append(SignalSpec(sig.name, topic, sig.unit, float(lo), float(hi), float(sig.scale),
                               float(sig.offset), raw_min, raw_max))
     return out
+
+
+def is_j1939(message: Any) -> bool:
+    """A frame the DBC marks ``VFrameFormat J1939PG`` (cantools: ``protocol == "j1939"``)."""
+    return getattr(message, "protocol", None) == "j1939"
+
+
+def j1939_frame_id(frame_id: int, *, destination: int | None = None, source: int | None = None) -> int:
+    """``frame_id`` with its destination address (PDU1 only) and/or source address replaced.
+
+    Packed and unpacked by :mod:`cantools.j1939`; an address outside 0..255
+    or a destination on a PDU2 (broadcast) frame is a :class:`DbcError`.
+    """
+    try:
+        f = cantools.j1939.frame_id_unpack(frame_id)
+        specific = f.pdu_specific
+        if destination is not None:
+            if not cantools.j1939.is_pdu_format_1(f.pdu_format):
+                raise DbcError(f"0x{frame_id:08X}: PGN 0x{cantools.j1939.pgn_from_frame_id(frame_id):04X} is a "
+                               f"PDU2 (broadcast) group: it has no destination address")
+            specific = destination
+        return cantools.j1939.frame_id_pack(f.priority, f.reserved, f.data_page, f.pdu_format, specific,
+                                            f.source_address if source is None else source)
+    except cantools.j1939.Error as exc:
+        raise DbcError(f"0x{frame_id:08X}: {exc}") from exc
+
+
+def j1939_describe(frame_id: int) -> str:
+    """``priority 3, PGN 0xEF00, DA 0x90, SA 0x00`` (DA only for PDU1 groups)."""
+    f = cantools.j1939.frame_id_unpack(frame_id)
+    da = f", DA 0x{f.pdu_specific:02X}" if cantools.j1939.is_pdu_format_1(f.pdu_format) else ""
+    return (f"priority {f.priority}, PGN 0x{cantools.j1939.pgn_from_frame_id(frame_id):04X}{da}, "
+            f"SA 0x{f.source_address:02X}")
 
 
 def message_by_name(db: Any, name: str) -> Any:

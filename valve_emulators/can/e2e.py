@@ -39,6 +39,8 @@ from dataclasses import dataclass
 from functools import cache
 from typing import Any
 
+from crccheck.crc import Crc, Crc8Autosar, Crc8SaeJ1850
+
 REPEATED_COUNTER = "repeated_counter"
 COUNTER_JUMP = "counter_jump"
 BAD_CRC = "bad_crc"
@@ -50,17 +52,19 @@ class E2EConfigError(ValueError):
 
 @cache
 def _crc8_table(poly: int) -> bytes:
-    table = bytearray(256)
-    for i in range(256):
-        c = i
-        for _ in range(8):
-            c = ((c << 1) ^ poly) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-        table[i] = c
-    return bytes(table)
+    """crccheck's CRC-8 of every single byte (init 0, no final XOR): the byte-wise lookup table.
+
+    crccheck computes bit by bit (about 12 us for a 7-byte frame against
+    0.8 us with the table, on the path of every frame); the table is that
+    computation done once per polynomial, so the result is crccheck's.
+    """
+    engine = Crc(8, poly, initvalue=0x00, xor_output=0x00)
+    return bytes(engine.calc(bytes([i])) for i in range(256))
 
 
-def crc8(data: bytes | bytearray, poly: int = 0x1D, init: int = 0xFF, xor_out: int = 0xFF) -> int:
-    """Non-reflected CRC-8; the defaults are CRC-8/SAE-J1850 (check 0x4B)."""
+def crc8(data: bytes | bytearray, poly: int = Crc8SaeJ1850.poly(), init: int = Crc8SaeJ1850.initvalue(),
+         xor_out: int = Crc8SaeJ1850.xor_output()) -> int:
+    """Non-reflected CRC-8 (crccheck's, through :func:`_crc8_table`); the defaults are CRC-8/SAE-J1850."""
     table = _crc8_table(poly)
     c = init
     for b in data:
@@ -137,9 +141,9 @@ class E2EProfile:
     """
 
     name = "crc8"
-    polynomial = 0x1D
-    init = 0xFF
-    xor_out = 0xFF
+    polynomial = Crc8SaeJ1850.poly()
+    init = Crc8SaeJ1850.initvalue()
+    xor_out = Crc8SaeJ1850.xor_output()
 
     def __init__(self, message: Any, settings: ProfileSettings | None = None) -> None:
         s = settings or ProfileSettings()
@@ -257,7 +261,9 @@ class H2FProfile(E2EProfile):
     """CRC-8/AUTOSAR, polynomial 0x2F (AUTOSAR ``Crc_CalculateCRC8H2F``)."""
 
     name = "h2f"
-    polynomial = 0x2F
+    polynomial = Crc8Autosar.poly()
+    init = Crc8Autosar.initvalue()
+    xor_out = Crc8Autosar.xor_output()
 
 
 #: profile name -> "module:Class"

@@ -34,10 +34,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cantools.j1939
 import yaml
 
 from ..params import config_dir
-from .dbc import FLAG_SIGNALS, DbcError, SignalSpec, cycle_time_s, load_database, message_by_name, value_signals
+from .dbc import (
+    FLAG_SIGNALS,
+    DbcError,
+    SignalSpec,
+    cycle_time_s,
+    is_j1939,
+    j1939_describe,
+    j1939_frame_id,
+    load_database,
+    message_by_name,
+    value_signals,
+)
 from .e2e import E2EConfigError, E2EProfile, ProfileSettings, make_profile
 
 MAPPING_NAME = "can_bridge.yaml"
@@ -121,6 +133,27 @@ class BridgeConfig:
         return BridgeConfig(self.path, self.dbc_path, self.db, chosen, self.valves)
 
 
+def further_instance_offset(instance: InstanceConfig, k: int) -> int | dict[str, int]:
+    """The ``id_offset`` of the ``k``-th further instance of ``instance``'s valve on its frames.
+
+    J1939 frames (``VFrameFormat J1939PG``): the valve's own address moves
+    by ``k``, the command's destination and the status's source address,
+    packed by :func:`~.dbc.j1939_frame_id` (cantools.j1939); 11-bit frames:
+    the next ``k``-th pair of IDs (``2 * k``).
+    """
+    cmd = instance.command.message
+    if not is_j1939(cmd):
+        return 2 * k
+    status = instance.statuses[0].message
+    da = cantools.j1939.frame_id_unpack(cmd.frame_id).pdu_specific
+    sa = cantools.j1939.frame_id_unpack(status.frame_id).source_address
+    try:
+        return {"command": j1939_frame_id(cmd.frame_id, destination=da + k) - cmd.frame_id,
+                "status": j1939_frame_id(status.frame_id, source=sa + k) - status.frame_id}
+    except DbcError as exc:
+        raise MappingError(f"{instance.namespace}: no J1939 address for instance {k} more: {exc}") from exc
+
+
 def default_mapping_path() -> Path:
     return config_dir() / MAPPING_NAME
 
@@ -197,8 +230,17 @@ def _frame(db: Any, where: str, name: str, offset: int, settings: ProfileSetting
     if not 0 <= frame_id <= limit:
         raise MappingError(f"{where}: {name} at offset {offset} has ID 0x{frame_id:X}, outside "
                            f"{'29' if message.is_extended_frame else '11'}-bit IDs")
+    if offset and is_j1939(message) and _j1939_group(frame_id) != _j1939_group(message.frame_id):
+        raise MappingError(f"{where}: {name} at offset 0x{offset:X} is another J1939 parameter group "
+                           f"({j1939_describe(frame_id)} instead of {j1939_describe(message.frame_id)}): "
+                           f"offset only the destination address byte (PDU1) or the source address byte")
     return FrameConfig(message, frame_id, message.is_extended_frame, profile, signals,
                        cycle_override or cycle_time_s(message))
+
+
+def _j1939_group(frame_id: int) -> tuple[int, int]:
+    """(priority, PGN) of a J1939 frame ID: what an address offset must leave alone."""
+    return cantools.j1939.frame_id_unpack(frame_id).priority, cantools.j1939.pgn_from_frame_id(frame_id)
 
 
 def parse(data: Mapping[str, Any], *, path: Path | None = None, dbc_path: str | Path | None = None) -> BridgeConfig:
