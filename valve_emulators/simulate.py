@@ -10,6 +10,7 @@ sub-tick event mechanism the node uses for message receive times).
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,13 +37,25 @@ class Trace:
 
 
 def read_csv(path: str | Path) -> Trace:
-    """Read a trace; raises :class:`TraceError` for anything malformed."""
+    """Read a trace; raises :class:`TraceError` for anything malformed.
+
+    A plain file (no quotes, numbers in every field) is parsed in bulk
+    (:func:`_read_plain`); anything else, and every malformed file, by the
+    row-by-row reader below, which gives the error messages.
+    """
     path = Path(path)
     try:
         with path.open(newline="") as fh:
-            rows = list(csv.reader(fh))
+            text = fh.read()
     except OSError as exc:
         raise TraceError(f"{path}: {exc.strerror or exc}") from exc
+    fast = _read_plain(text)
+    return fast if fast is not None else _read_rows(path, text)
+
+
+def _read_rows(path: Path, text: str) -> Trace:
+    """The row-by-row reader: every file, every error message."""
+    rows = list(csv.reader(io.StringIO(text, newline="")))
     rows = [r for r in rows if r and not r[0].lstrip().startswith("#")]
     if not rows:
         raise TraceError(f"{path}: empty file")
@@ -61,20 +74,59 @@ def read_csv(path: str | Path) -> Trace:
             raise TraceError(f"{path}:{lineno}: not a number ({exc})") from exc
     if not data:
         raise TraceError(f"{path}: no data rows")
-    arr = np.array(data, dtype=np.float64)
+    return _trace(header, np.array(data, dtype=np.float64))
+
+
+def _trace(header: list[str], arr: np.ndarray) -> Trace:
     cols = {h: arr[:, i] for i, h in enumerate(header)}
     time = cols.pop("time")
     return Trace(time, cols)
 
 
+def _read_plain(text: str) -> Trace | None:
+    """The trace of ``text`` in bulk, or None where the row-by-row reader must decide.
+
+    Only for what ``csv.reader`` splits at every comma (no quote character,
+    no bare carriage return), with the same comment and blank-line rules, a
+    usable header and as many fields in every row; the values go through
+    ``float`` exactly as row by row, all at once (an empty field, which the
+    row reader takes as NaN, or a bad number: None).
+    """
+    if '"' in text or "\r" in text.replace("\r\n", "\n"):
+        return None
+    lines = [ln for ln in text.replace("\r\n", "\n").split("\n") if ln and not ln.lstrip().startswith("#")]
+    if len(lines) < 2:
+        return None
+    header = [h.strip() for h in lines[0].split(",")]
+    n = len(header)
+    if "time" not in header or len(set(header)) != n:
+        return None
+    body = lines[1:]
+    if any(ln.count(",") != n - 1 for ln in body):
+        return None
+    fields = ",".join(body).split(",")
+    try:
+        arr = np.fromiter(map(float, fields), dtype=np.float64, count=len(fields))
+    except ValueError:
+        return None
+    return _trace(header, arr.reshape(len(body), n))
+
+
 def write_csv(path: str | Path, time: np.ndarray, names: list[str], values: np.ndarray) -> None:
+    """``time`` and ``values`` (one row per time) under a header, each value as ``repr(float)``.
+
+    The same bytes as ``csv.writer`` with ``repr`` of every value (the
+    shortest text that reads back as the same double), written in bulk.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    table = np.column_stack([np.asarray(time, dtype=np.float64), np.asarray(values, dtype=np.float64)])
+    header = io.StringIO()
+    csv.writer(header).writerow(["time", *names])
+    fmt = ",".join(["%r"] * table.shape[1]) + "\r\n"
     with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["time", *names])
-        for t, row in zip(time, values):
-            w.writerow([repr(float(t)), *(repr(float(v)) for v in row)])
+        fh.write(header.getvalue())
+        fh.writelines(fmt % tuple(row) for row in table.tolist())
 
 
 def signal_hint(model: ValveModel) -> str:

@@ -19,6 +19,7 @@ EXTRA_BENCHES: dict[str, str] = {
     "soak": "valve_emulators.soak:main",
     "can": "valve_emulators.can.bench:main",
     "node": "valve_emulators.nodecost:main",
+    "replay": "valve_emulators.replaybench:main",
 }
 
 
