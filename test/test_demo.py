@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import re
 
 import numpy as np
 import pytest
@@ -51,11 +52,18 @@ def test_demo_over_the_ros_topics(tmp_path, capsys):
     assert trace.columns["delivery_pressure"].max() > 101325.0 + 5 * 6894.76  # the apply ramp from 1 s
 
 
-def test_demo_in_process_needs_no_ros(tmp_path):
+def test_demo_in_process_needs_no_ros(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "brake_valve", "--duration", "3", "--out", str(out), "--in-process"]) == 0
     trace = read_csv(out / "demo_brake_valve.csv")
     assert trace.columns["delivery_pressure"].max() > 101325.0  # the apply ramp started at 1 s
+    printed = capsys.readouterr().out
+    assert "\r" not in printed and re.search(r"^\[\s+\d\.\d/3 s\] brake_valve: pedal", printed, re.M), printed
+    # (not a terminal: whole lines)
+    # its CSV replays as it is (the command_* columns are the inputs)
+    assert main(["simulate", "brake_valve", "--inputs", str(out / "demo_brake_valve.csv"),
+                 "--out", str(tmp_path / "replay.csv")]) == 0
+    assert read_csv(tmp_path / "replay.csv").columns["delivery_pressure"].max() > 101325.0
 
 
 @pytest.mark.skipif(importlib.util.find_spec("rclpy") is None, reason="needs rclpy")

@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -180,8 +181,48 @@ class _Recorder:
         return arr[:, names.index(name)]
 
 
-def _status_line(t: float, total: float, parts: list[str]) -> str:
-    return f"\r[{t:5.1f}/{total:.0f} s] " + " | ".join(parts) + " " * 4
+class LiveLine:
+    """The demo's live status: one line rewritten in place on a terminal, whole lines elsewhere.
+
+    On a terminal (``stream.isatty()``) every ``tty_period_s`` with a carriage
+    return; otherwise (a pipe, a log file, CI) a plain line every
+    ``plain_period_s``, so a log holds readable lines rather than one long
+    line of carriage returns.
+    """
+
+    def __init__(self, stream: TextIO | None = None, *, tty_period_s: float = 0.2,
+                 plain_period_s: float = 5.0) -> None:
+        self.stream = stream if stream is not None else sys.stdout
+        isatty = getattr(self.stream, "isatty", None)
+        self.tty = bool(isatty()) if isatty is not None else False
+        self.period_s = tty_period_s if self.tty else plain_period_s
+        self._last = -math.inf
+        self._open = False  # a terminal line not yet ended
+
+    def due(self, t: float) -> bool:
+        return t - self._last >= self.period_s
+
+    def show(self, t: float, total: float, parts: list[str]) -> None:
+        line = f"[{t:5.1f}/{total:.0f} s] " + " | ".join(parts)
+        if self.tty:
+            self.stream.write("\r" + line + " " * 4)
+            self._open = True
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+        self._last = t
+
+    def message(self, text: str) -> None:
+        """A line of its own (an event) between status lines."""
+        self.stream.write(("\n" if self._open else "") + text + "\n")
+        self.stream.flush()
+        self._open = False
+
+    def end(self) -> None:
+        if self._open:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._open = False
 
 
 def _show(script: Script, values: dict[str, float]) -> str:
@@ -246,7 +287,7 @@ def _run_in_process(scripts: list[Script], duration: float, tick: float) -> list
     for rt in runtimes:
         rt.start()
     t0 = time.monotonic()
-    last_status = 0.0
+    live = LiveLine()
     sent: dict = {}
     try:
         while (t := time.monotonic() - t0) < duration:
@@ -259,14 +300,13 @@ def _run_in_process(scripts: list[Script], duration: float, tick: float) -> list
                 outs = rt.outputs()
                 rec.add(t, cmds, outs)
                 parts.append(_show(s, {**cmds, **outs}) + f"  {rt.ticks / max(t, 1e-3):.0f} Hz")
-            if t - last_status > 0.2:
-                print(_status_line(t, duration, parts), end="", flush=True)
-                last_status = t
+            if t > 0.2 and live.due(t):
+                live.show(t, duration, parts)
             time.sleep(max(0.0, tick - (time.monotonic() - t0 - t)))
     finally:
         for rt in runtimes:
             rt.stop()
-    print()
+    live.end()
     return recs
 
 
@@ -336,7 +376,7 @@ def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir:
         else:
             raise RuntimeError(f"valve nodes not discovered within 60 s; see the logs in {log_dir}")
         t0 = time.monotonic()
-        last_status = -1.0
+        live = LiveLine()
         sent: dict = {}
         while (t := time.monotonic() - t0) < duration:
             parts = []
@@ -349,13 +389,12 @@ def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir:
                     pub.publish(scalar_message(mt, value))
                 rec.add(t, cmds, latest[s.valve])
                 parts.append(_show(s, {**cmds, **latest[s.valve]}) + f"  {rates.get(s.valve, '?')} Hz")
-            if t - last_status > 0.2:
-                print(_status_line(t, duration, parts), end="", flush=True)
-                last_status = t
+            if live.due(t):
+                live.show(t, duration, parts)
             end = t0 + t + tick
             while (rem := end - time.monotonic()) > 0:
                 executor.spin_once(timeout_sec=rem)
-        print()
+        live.end()
     finally:
         for p, _log in procs:
             if p.poll() is None:
@@ -409,7 +448,7 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
     session = RigSession(rig, log_dir)
     print(f"CAN: {session.description}", flush=True)
     print(f"rig {rig_file}: " + ", ".join(f"{inst.namespace} ({inst.valve})" for inst in rig.valves), flush=True)
-    tty = sys.stdout.isatty()
+    live = LiveLine()
     try:
         session.start()
         ecu = session.open_ecu(record=True)
@@ -428,30 +467,27 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
         t0 = time.monotonic()
         # the ECU evaluates each script as it sends that instance's frame (at its DBC cycle)
         ecu.drive({rec.namespace: rec.script.commands for rec in recs}, t0)
-        last_status = -1.0
         frames0 = {inst.namespace: ecu.stats[inst.namespace].status_frames for inst in rig.valves}
         while (t := time.monotonic() - t0) < duration:
             parts = []
             for e in session.poll():
-                print("\n" + e, flush=True)
+                live.message(e)
             for rec in recs:
                 ns, s = rec.namespace, rec.script
                 cmds = ecu.command(ns)
                 reading = ecu.latest(ns)
                 outs = dict(reading.values) if reading is not None else {}
                 rec.add(t, ecu.command(ns), outs)
-                if t - last_status > (0.2 if tty else 5.0):
+                if live.due(t):
                     rate = (ecu.stats[ns].status_frames - frames0[ns]) / max(t, 1e-3)
                     flags = "".join(f for f, on in (("F", reading.fault), ("S", reading.stale)) if on) \
                         if reading else "?"
                     parts.append(f"{ns} " + _show(s, {**cmds, **outs}).split(": ", 1)[1]
                                  + f" {rate:.0f}/s{' ' + flags if flags else ''}")
             if parts:
-                line = _status_line(t, duration, parts)
-                print(line if tty else line.lstrip("\r"), end="" if tty else "\n", flush=True)
-                last_status = t
+                live.show(t, duration, parts)
             time.sleep(max(0.0, tick - (time.monotonic() - t0 - t)))
-        print()
+        live.end()
         with ecu._lock:
             sent = {ns: list(v) for ns, v in ecu.sent_log.items()}
             statuses = {ns: list(v) for ns, v in ecu.status_log.items()}

@@ -129,6 +129,46 @@ def write_csv(path: str | Path, time: np.ndarray, names: list[str], values: np.n
         fh.writelines(fmt % tuple(row) for row in table.tolist())
 
 
+#: the demo's CSV names the commanded inputs ``command_<input>`` (and its outputs by their own names)
+COMMAND_PREFIX = "command_"
+
+
+def from_command_columns(trace: Trace, model: ValveModel) -> Trace:
+    """The demo's CSV as a replay trace: its ``command_<input>`` columns become the inputs.
+
+    A trace without such columns is returned as it is. A NaN in a command
+    column means the demo had not commanded that input (the valve held its
+    value): the input's default before the first command, the last command
+    after it. Every other column is kept (``gap`` reads the outputs there).
+    """
+    inputs = model.input_names()
+    commanded = [n for n in inputs if COMMAND_PREFIX + n in trace.columns]
+    if not commanded:
+        return trace
+    both = [n for n in commanded if n in trace.columns]
+    if both:
+        raise TraceError(f"both {', '.join(both)} and {', '.join(COMMAND_PREFIX + n for n in both)} are columns: "
+                         f"name each input once")
+    defaults = {s.name: s.default for s in model.inputs}
+    columns = {}
+    for name, col in trace.columns.items():
+        base = name[len(COMMAND_PREFIX):] if name.startswith(COMMAND_PREFIX) else None
+        if base in defaults:
+            columns[base] = _held(col, defaults[base])
+        else:
+            columns[name] = col
+    return Trace(trace.time, columns)
+
+
+def _held(values: np.ndarray, default: float) -> np.ndarray:
+    """``values`` with every NaN replaced by the last value before it (``default`` before the first)."""
+    ok = ~np.isnan(values)
+    if ok.all():
+        return values
+    last = np.maximum.accumulate(np.where(ok, np.arange(len(values)), -1))
+    return np.where(last >= 0, values[np.maximum(last, 0)], default)
+
+
 def signal_hint(model: ValveModel) -> str:
     return f"valid input signals for {model.name}: time, {', '.join(model.input_names())}"
 

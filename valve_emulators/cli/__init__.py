@@ -10,6 +10,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from collections.abc import Callable
+
+from .. import __version__
 
 SUBCOMMANDS = ("simulate", "validate", "bench", "demo", "up", "record", "gap", "ecu")
 
@@ -19,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="valve-emulators",
         description="Real-time HIL emulators of fluid-power valves (ROS 2 nodes, offline replay, benchmarks).",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in SUBCOMMANDS:
@@ -27,13 +31,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    from .bench import extra_bench
+
+    extra = extra_bench(argv)  # `bench soak --help` is soak's help: the extra benchmark parses its own options
+    if extra is not None:
+        return _guarded(extra)
     parser = build_parser()
-    args, rest = parser.parse_known_args(sys.argv[1:] if argv is None else argv)
+    args, rest = parser.parse_known_args(argv)
     if rest and not getattr(args, "accepts_extra", False):
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     args.extra = rest
+    return _guarded(lambda: args.func(args))
+
+
+def _guarded(run: Callable[[], int | None]) -> int:
     try:
-        return int(args.func(args) or 0)
+        return int(run() or 0)
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+from collections.abc import Callable
 
 from ..bench import all_valves, bench_valve, format_rows, machine_description, speedups
 from ..models import model_class
@@ -36,11 +37,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run, accepts_extra=True)  # the extra benchmarks take their own options
 
 
+def _extra(name: str, argv: list[str]) -> int:
+    module, _, func = EXTRA_BENCHES[name].partition(":")
+    return int(getattr(importlib.import_module(module), func)(argv) or 0)
+
+
+def extra_bench(argv: list[str]) -> Callable[[], int] | None:
+    """``bench NAME ...`` of an extra benchmark, to run with its own parser (its ``--help`` included); else None."""
+    if len(argv) >= 2 and argv[0] == "bench" and argv[1] in EXTRA_BENCHES:
+        return lambda: _extra(argv[1], argv[2:])
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     targets = list(args.targets)
     if targets and targets[0] in EXTRA_BENCHES:
-        module, _, func = EXTRA_BENCHES[targets[0]].partition(":")
-        return int(getattr(importlib.import_module(module), func)(targets[1:] + list(args.extra)) or 0)
+        return _extra(targets[0], targets[1:] + list(args.extra))
     if args.extra:
         return fail(f"unrecognized arguments: {' '.join(args.extra)}")
     valves = targets or all_valves()

@@ -18,7 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--topics", nargs="*", default=None,
                    help="topic names, or prefixes ending in / (e.g. /truck/primary/); default: all valve topics")
     p.add_argument("--duration", type=float, default=None, help="seconds to record")
-    p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap",
+                   help="rosbag2 storage format (default mcap)")
     p.add_argument("--reserve-mb", type=float, default=4.0,
                    help="disk space kept free to close the bag cleanly when the disk fills (MiB)")
     p.set_defaults(func=run)

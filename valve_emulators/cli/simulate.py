@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from ..params import ParameterError
-from ..simulate import TraceError, check_inputs, read_csv, signal_hint, simulate, write_csv
+from ..simulate import Trace, TraceError, check_inputs, from_command_columns, read_csv, signal_hint, simulate, write_csv
 from .common import add_model_arguments, fail, model_from_args
 
 
@@ -17,11 +17,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         "simulate",
         help="replay an input CSV through the node's fixed-rate stepper",
         description="Replay IN.csv (time + one column per input signal, SI, held between samples) through "
-        "the same fixed-rate stepper the node uses; write every output signal, one row per tick.",
+        "the same fixed-rate stepper the node uses; write every output signal, one row per tick. A CSV written "
+        "by `valve-emulators demo` is accepted as it is: its command_<input> columns are the inputs, its recorded "
+        "outputs are left out.",
     )
     add_model_arguments(p)
-    p.add_argument("--inputs", required=True, metavar="IN.csv")
-    p.add_argument("--out", required=True, metavar="OUT.csv")
+    p.add_argument("--inputs", required=True, metavar="IN.csv",
+                   help="input trace: a 'time' column (s, strictly increasing) and one column per input signal "
+                   "named like its topic, SI units, pressures absolute Pa (or a demo CSV with command_<input> "
+                   "columns); '#' lines are comments")
+    p.add_argument("--out", required=True, metavar="OUT.csv",
+                   help="output trace written: 'time' and every output signal, one row per tick plus the "
+                   "initial state")
     p.add_argument("--rate", type=float, default=None, metavar="HZ", help="tick rate (default: the valve's node rate)")
     p.set_defaults(func=run)
 
@@ -35,8 +42,14 @@ def run(args: argparse.Namespace) -> int:
         return fail("--rate must be positive")
     try:
         trace = read_csv(args.inputs)
+        commands = from_command_columns(trace, model)
     except TraceError as exc:
         return fail(f"{exc}; {signal_hint(model)}")
+    note = ""
+    if commands is not trace:  # the demo's CSV: replay its commands, leave its recorded outputs out
+        recorded = [n for n in model.output_names() if n in commands.columns]
+        trace = Trace(commands.time, {k: v for k, v in commands.columns.items() if k not in recorded})
+        note = f" (inputs from the command_* columns; {len(recorded)} recorded output column(s) left out)"
     try:
         u = check_inputs(model, trace)
     except TraceError as exc:
@@ -48,5 +61,5 @@ def run(args: argparse.Namespace) -> int:
     failed = int(np.count_nonzero(res.status == 2))
     span = res.time[-1] - res.time[0]
     print(f"{model.name}: {len(res.time) - 1} ticks at {res.stepper.rate_hz:g} Hz ({span:g} s simulated in "
-          f"{wall:.2f} s wall) -> {args.out}" + (f"; {failed} failed tick(s) reset to rest" if failed else ""))
+          f"{wall:.2f} s wall) -> {args.out}{note}" + (f"; {failed} failed tick(s) reset to rest" if failed else ""))
     return 0

@@ -10,7 +10,12 @@ from .common import add_model_arguments, fail, model_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("validate", help="compare a valve model with its seed paper's published numbers")
+    p = sub.add_parser(
+        "validate", help="compare a valve model with its seed paper's published numbers",
+        description="Compute the quantities that the valve's seed paper publishes with the model "
+        "and print them beside the paper's values as a Markdown table "
+        "(quantity, published, model, unit, tolerance, ok). Exit 0 if every quantity is within its tolerance, "
+        "1 otherwise, 2 for unusable parameters.")
     add_model_arguments(p)
     p.set_defaults(func=run)
 

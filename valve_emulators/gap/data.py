@@ -19,7 +19,9 @@ Sources:
 
 * CSV in the ``simulate`` format: ``time`` (s, strictly increasing), one column
   per model input, and the measured outputs under the output names; other
-  columns are ignored (and listed in :attr:`Recording.notes`).
+  columns are ignored (and listed in :attr:`Recording.notes`). The demo's CSV
+  (inputs as ``command_<input>``) is read as such
+  (:func:`~valve_emulators.simulate.from_command_columns`).
 * rosbag2 (a directory with ``metadata.yaml``, or a bare ``.mcap`` /
   ``.db3``), read with ``rosbags``: every topic whose last name component is a
   model signal (``/rig/front_axle/delivery_pressure``), ``std_msgs/Float64``
@@ -39,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ..models.base import ValveModel
-from ..simulate import TraceError, read_csv
+from ..simulate import TraceError, from_command_columns, read_csv
 
 #: a measured output with more non-finite samples than this is unusable
 MAX_NAN_FRACTION = 0.2
@@ -153,9 +155,9 @@ def noise_floor(values: np.ndarray) -> float:
 # ---------------------------------------------------------------------------
 # loading
 # ---------------------------------------------------------------------------
-def _columns_csv(path: Path) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], list[str]]:
+def _columns_csv(path: Path, model: ValveModel) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], list[str]]:
     try:
-        trace = read_csv(path)
+        trace = from_command_columns(read_csv(path), model)  # a demo CSV: command_<input> are the inputs
     except TraceError as exc:
         raise GapInputError(str(exc)) from None
     t = trace.time
@@ -230,7 +232,7 @@ def load(path: str | Path, model: ValveModel, *, rate_hz: float | None = None) -
     if path.is_dir() or path.suffix in (".mcap", ".db3"):
         columns, notes = _columns_rosbag(path, model)
     else:
-        columns, notes = _columns_csv(path)
+        columns, notes = _columns_csv(path, model)
     return to_grid(path.name, columns, model, rate_hz=rate_hz, notes=notes)
 
 
