@@ -424,7 +424,7 @@ class CanRun:
 
 
 def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: Path,
-                  rig_file: str = "rig_default.yaml") -> CanRun:
+                  rig_file: str = "rig_default.yaml", can_log: Path | None = None) -> CanRun:
     """The rig of ``rig_file`` (default: ``config/rig_default.yaml``), driven over CAN.
 
     Every instance of a valve in ``scripts`` is driven by that valve's script
@@ -449,8 +449,13 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
     print(f"CAN: {session.description}", flush=True)
     print(f"rig {rig_file}: " + ", ".join(f"{inst.namespace} ({inst.valve})" for inst in rig.valves), flush=True)
     live = LiveLine()
+    recorder = None
     try:
         session.start()
+        if can_log is not None:  # every frame on the bus, from a bus of its own (candump's view)
+            from .can.logs import BusRecorder
+
+            recorder = BusRecorder(can_log, session.interface, session.channel)
         ecu = session.open_ecu(record=True)
         config = session.config
         recs = []
@@ -497,6 +502,8 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
                                    t0_wall)
         return CanRun(recs, session.description, sent, statuses, config, rig)
     finally:
+        if recorder is not None:
+            print(f"logged {recorder.stop()} CAN frames to {can_log}", flush=True)
         session.stop()
 
 
@@ -534,8 +541,12 @@ def check(run: CanRun, goal: float = 0.01) -> tuple[str, bool]:
 
 
 def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_process: bool = False,
-        tick: float = 0.01, via: str = "can", check_goal: float | None = None) -> list[Path]:
+        tick: float = 0.01, via: str = "can", check_goal: float | None = None,
+        can_log: Path | None = None) -> list[Path]:
     """Run the demo; returns the files written.
+
+    ``can_log`` (over CAN only): record every frame on the bus to that file
+    (``.log`` candump -L, ``.asc``, ``.blf``: :mod:`.can.logs`).
 
     ``check_goal`` (over CAN only): compare the status frames with ``simulate``
     of the recorded commands and raise :class:`CheckFailedError` (after writing
@@ -544,6 +555,8 @@ def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_p
     unknown = [v for v in valves if v not in SCRIPTS]
     if unknown:
         raise ValueError(f"no demo script for {', '.join(unknown)}; valid: {', '.join(sorted(SCRIPTS))}")
+    if can_log is not None and (in_process or via != "can"):
+        raise ValueError("--can-log records the CAN bus: it needs --via can (and no --in-process)")
     scripts = [SCRIPTS[v] for v in valves]
     total = duration or max(s.duration for s in scripts)
     if in_process or via != "can":  # over CAN the ECU samples the scripts at its frame cycles
@@ -560,7 +573,7 @@ def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_p
         print(f"mode: {how}, ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, "
               f"discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
         if via == "can":
-            can_run = _run_over_can(scripts, total, tick, out_dir)
+            can_run = _run_over_can(scripts, total, tick, out_dir, can_log=can_log)
             recs = can_run.recorders
         else:
             recs = _run_processes(scripts, total, tick, out_dir)
@@ -577,6 +590,8 @@ def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_p
     png = out_dir / "demo.png"
     plot(recs, png)
     written.append(png)
+    if can_log is not None:
+        written.append(can_log)
     if check_goal is not None:
         if via != "can" or in_process:
             raise ValueError("--check compares the CAN status frames with simulate: it needs --via can")

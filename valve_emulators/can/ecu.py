@@ -217,6 +217,23 @@ class EcuEmulator:
         self._scripts_t0 = time.monotonic() if t0 is None else t0
         self._scripts = {self._ns(ns): f for ns, f in scripts.items()}
 
+    def sent_frames(self) -> list[can.Message]:
+        """Every command frame recorded (``record=True``) as a :class:`can.Message`, in send order.
+
+        Written with :func:`.logs.write_log` it is a log that ``ecu --replay``
+        (or ``canplayer``) sends again, counters and CRCs as they were.
+        """
+        with self._lock:
+            logs = {ns: list(v) for ns, v in self.sent_log.items()}
+        frames = []
+        for ns, sent in logs.items():
+            cmd = self.config.instance(ns).command
+            frames += [can.Message(timestamp=t, arbitration_id=cmd.frame_id, is_extended_id=cmd.is_extended,
+                                   data=data)
+                       for t, data in sent]
+        frames.sort(key=lambda m: m.timestamp)
+        return frames
+
     def clear_records(self) -> None:
         with self._lock:
             for log in (*self.sent_log.values(), *self.status_log.values()):

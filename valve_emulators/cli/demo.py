@@ -28,6 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="compare what the status frames carried with `simulate` of the recorded commands "
                    "(each at its send instant) and fail (exit 1) if any signal's RMS difference exceeds SHARE "
                    "of its range (default 0.01 = 1 %%); writes demo_check.md")
+    p.add_argument("--can-log", metavar="FILE", default=None,
+                   help="record every frame on the CAN bus (commands and status) to FILE: .log (candump -L), .asc "
+                   "or .blf; `ecu --replay FILE` sends its command frames again")
     p.set_defaults(func=run)
 
 
@@ -37,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
     valves = args.valves or list(demo.SCRIPTS)
     try:
         files = demo.run(valves, Path(args.out), duration=args.duration, in_process=args.in_process,
-                         via=args.via, check_goal=args.check)
+                         via=args.via, check_goal=args.check,
+                         can_log=Path(args.can_log) if args.can_log else None)
     except demo.CheckFailedError as exc:
         print("wrote:")
         for f in exc.written:

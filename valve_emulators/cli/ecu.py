@@ -12,11 +12,20 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import threading
 import time
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 from ..params import ParameterError, parse_assignments
 from .common import fail
+
+if TYPE_CHECKING:  # python-can and cantools load only when the command runs
+    import can
+
+    from ..can.ecu import EcuEmulator
+    from ..can.logs import BusRecorder
+    from ..can.mapping import BridgeConfig, InstanceConfig
 
 PROFILES = ("step", "ramp", "sine", "hold")
 
@@ -42,7 +51,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--period", type=float, default=2.0, help="ramp/sine period (s)")
     p.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
                    help="hold another command signal at VALUE (repeatable), e.g. --set supply_pressure=8e5")
-    p.add_argument("--duration", type=float, default=5.0, help="seconds to run")
+    p.add_argument("--duration", type=float, default=None,
+                   help="seconds to run (default 5; with --replay: until the log ends)")
+    p.add_argument("--log", metavar="FILE", default=None,
+                   help="record every frame on the bus (commands and status, as candump -L sees it) to FILE: "
+                   ".log (candump -L), .asc or .blf (python-can's writers, by the suffix)")
+    p.add_argument("--write-sent", metavar="FILE", default=None,
+                   help="write the command frames this ECU sent (with their send times) to FILE (.log/.asc/.blf): "
+                   "a log that --replay sends again")
+    p.add_argument("--replay", metavar="FILE", default=None,
+                   help="instead of the profile, send the frames of the log FILE (.log/.asc/.blf) at their "
+                   "recorded spacing, like canplayer; the mapping's status frames in it are left out (the valves "
+                   "send their own) unless --replay-all")
+    p.add_argument("--replay-all", action="store_true", help="with --replay: send every frame of the log")
+    p.add_argument("--replay-speed", type=float, default=1.0, metavar="X",
+                   help="with --replay: X times the recorded speed (default 1)")
     p.add_argument("--print-rate", type=float, default=10.0, help="status lines per second")
     p.set_defaults(func=run)
 
@@ -64,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
     import can
 
     from ..can.ecu import EcuEmulator, choose_bus, command_defaults
+    from ..can.logs import BusRecorder, LogFileError, write_log
     from ..can.mapping import MappingError
     from ..can.mapping import load as load_mapping
 
@@ -120,14 +144,24 @@ def run(args: argparse.Namespace) -> int:
         if rig is not None:
             rig.stop()
         return fail(f"cannot open {interface} {channel}: {exc}")
-    ecu = EcuEmulator(bus, config, namespaces=[inst.namespace])
+    ecu = EcuEmulator(bus, config, namespaces=[inst.namespace], record=args.write_sent is not None)
     ecu.set_values(inst.namespace, base)
     statuses = ", ".join(f"{s.name} {s.label}" for s in inst.statuses)
+    recorder = None
+    if args.log:
+        try:
+            recorder = BusRecorder(args.log, interface, channel)
+        except Exception as exc:  # a bad file name (LogFileError) or any python-can backend error
+            _close(ecu, bus, rig)
+            return fail(f"--log: {exc}")
+        print(f"logging the bus to {args.log}")
+    if args.replay:
+        return _replay(args, ecu, inst, config, bus, rig, recorder)
     print(f"{inst.namespace} ({inst.valve}): {inst.command.name} {inst.command.label} every "
           f"{(inst.command.cycle_s or 0.01) * 1e3:g} ms; status {statuses}; "
           f"{args.profile} of {signal} [{spec.unit}] {base[signal]:g} -> {target:g}")
     ecu.start(profile=lambda t: {inst.namespace: {signal: spec.clip(shape(t))}})
-    t_end = time.monotonic() + args.duration
+    t_end = time.monotonic() + (5.0 if args.duration is None else args.duration)
     try:
         while time.monotonic() < t_end:
             time.sleep(1.0 / args.print_rate)
@@ -135,25 +169,97 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        ecu.close()
-        bus.shutdown()
-        if rig is not None:
-            rig.stop()
-    stats = ecu.stats[inst.namespace]
+        _close(ecu, bus, rig, recorder)
+    if args.write_sent:
+        try:
+            n = write_log(args.write_sent, ecu.sent_frames())
+        except LogFileError as exc:
+            return fail(f"--write-sent: {exc}")
+        print(f"wrote {n} command frames to {args.write_sent}")
+    return _summary(ecu, inst.namespace)
+
+
+def _close(ecu: EcuEmulator, bus: can.BusABC, rig: object | None, recorder: BusRecorder | None = None) -> None:
+    ecu.close()
+    if recorder is not None:
+        n = recorder.stop()
+        print(f"logged {n} frames to {recorder.path}")
+    bus.shutdown()
+    if rig is not None:
+        rig.stop()
+
+
+def _summary(ecu: EcuEmulator, ns: str) -> int:
+    stats = ecu.stats[ns]
     print(f"sent {stats.commands_sent} command frames, received {stats.status_frames} status frames"
           + (f", status E2E errors {stats.status_errors}" if stats.status_errors else ""))
     return 0 if stats.status_frames else 1
 
 
-def _print_line(ecu: object, ns: str, signal: str) -> None:
+def _replay(args: argparse.Namespace, ecu: EcuEmulator, inst: InstanceConfig, config: BridgeConfig,
+            bus: can.BusABC, rig: object | None, recorder: BusRecorder | None) -> int:
+    """``--replay``: the log's frames onto the bus (canplayer-like), the valve's status printed as it answers."""
+    from ..can.frames import FrameDecoder
+    from ..can.logs import LogFileError, replay
+    skip = set() if args.replay_all else {(f.frame_id, f.is_extended) for i in config.instances for f in i.statuses}
+    decoder = FrameDecoder(inst.command)
+    shown: dict[str, float] = {}
+    sent = {"n": 0}
+
+    def on_sent(msg: can.Message) -> None:
+        if (msg.arbitration_id, msg.is_extended_id) == (inst.command.frame_id, inst.command.is_extended):
+            sent["n"] += 1
+            values, _reason = decoder.decode(msg.data)
+            if values is not None:
+                shown.update(values)
+
+    stop = threading.Event()
+    result: dict[str, object] = {}
+
+    def worker() -> None:
+        try:
+            result["counts"] = replay(bus, args.replay, skip_ids=skip, speed=args.replay_speed, stop=stop,
+                                      on_sent=on_sent)
+        except LogFileError as exc:
+            result["error"] = exc
+
+    print(f"{inst.namespace} ({inst.valve}): replaying {args.replay} at {args.replay_speed:g}x"
+          + ("" if args.replay_all else " (its status frames left out)"))
+    thread = threading.Thread(target=worker, name="can-replay", daemon=True)
+    thread.start()
+    t_end = math.inf if args.duration is None else time.monotonic() + args.duration
+    try:
+        while thread.is_alive() and time.monotonic() < t_end:
+            thread.join(1.0 / args.print_rate)
+            _print_status(ecu, inst.namespace, shown)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stop.set()
+        thread.join(5.0)
+        _close(ecu, bus, rig, recorder)
+    if "error" in result:
+        return fail(f"--replay: {result['error']}")
+    counts = result.get("counts", {})
+    ecu.stats[inst.namespace].commands_sent = sent["n"]
+    print(f"replayed {counts.get('sent', 0)} frames ({counts.get('skipped', 0)} left out, "
+          f"{counts.get('send_errors', 0)} send errors)")
+    return _summary(ecu, inst.namespace)
+
+
+def _print_line(ecu: EcuEmulator, ns: str, signal: str) -> None:
+    _print_status(ecu, ns, {signal: ecu.command(ns)[signal]})
+
+
+def _print_status(ecu: EcuEmulator, ns: str, commands: Mapping[str, float]) -> None:
     r = ecu.latest(ns)
     t = time.monotonic() - ecu.t0
-    cmd = ecu.command(ns)[signal]
+    cmd = "  ".join(f"{k}={v:.6g}" for k, v in commands.items()) or "(no command yet)"
     if r is None:
-        print(f"t={t:6.2f} s  {signal}={cmd:.6g}  (no status frame yet)", flush=True)
+        print(f"t={t:6.2f} s  {cmd}  (no status frame yet)", flush=True)
         return
     flags = ("FAULT " if r.fault else "") + ("STALE " if r.stale else "")
     values: Mapping[str, float] = r.values
     text = "  ".join(f"{k}={v:.6g}" for k, v in values.items())
-    print(f"t={t:6.2f} s  {signal}={cmd:.6g}  | ctr={r.counter:2d} {flags}{text}", flush=True)
+    print(f"t={t:6.2f} s  {cmd}  | ctr={r.counter:2d} {flags}{text}", flush=True)
     sys.stdout.flush()
