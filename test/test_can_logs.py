@@ -148,3 +148,15 @@ def test_demo_can_log_needs_the_can_bus(tmp_path):
     with pytest.raises(ValueError, match="--can-log records the CAN bus"):
         demo.run(["brake_valve"], tmp_path, in_process=True, can_log=tmp_path / "bus.log")
     assert not (tmp_path / "bus.log").exists()
+
+
+def test_the_readme_s_cansend_line_is_a_valid_brake_valve_command():
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    frame_id, data = re.search(r"`cansend vcan0 ([0-9A-F]{3})#([0-9A-F]{16})`", readme).groups()
+    inst = load().instance("/brake_valve")
+    assert int(frame_id, 16) == inst.command.frame_id
+    values, reason = FrameDecoder(inst.command).decode(bytes.fromhex(data))
+    assert reason is None and values == {"pedal_travel": 0.004, "supply_pressure": 928700.0}
