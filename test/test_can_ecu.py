@@ -93,3 +93,49 @@ def test_the_bench_step_of_every_valve_is_visible_in_its_status(valve):
     for low, high in ((spec["low"], spec["high"]), (spec["high"], spec["low"])):
         ticks = model_response_ticks(inst, spec["input"], float(low), float(high), 1000.0)
         assert ticks is not None and ticks <= 10, f"{valve}: the status changes only {ticks} ticks after the step"
+
+
+def test_held_commands_go_out_through_send_periodic_and_an_update_keeps_the_counter_running():
+    import threading
+    import time
+
+    import can
+
+    from valve_emulators.can.frames import FrameDecoder
+
+    tx = can.Bus(interface="virtual", channel="ecu-periodic-test")
+    rx = can.Bus(interface="virtual", channel="ecu-periodic-test")
+    got: list[can.Message] = []
+    stop = threading.Event()
+
+    def read() -> None:
+        while not stop.is_set():
+            m = rx.recv(0.05)
+            if m is not None:
+                got.append(m)
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    try:
+        ecu = EcuEmulator(tx, namespaces=["/brake_valve"])
+        ecu.set("/brake_valve", pedal_travel=0.001)
+        ecu.start_periodic()
+        assert ecu._thread is None and len(ecu._periodic) == 1  # python-can's task, not the hand-rolled loop
+        time.sleep(0.3)
+        ecu.set("/brake_valve", pedal_travel=0.003)
+        time.sleep(0.3)
+        ecu.close()
+        n = len(got)
+        time.sleep(0.1)
+        assert len(got) == n  # stopped with the ECU
+    finally:
+        stop.set()
+        reader.join()
+        tx.shutdown()
+        rx.shutdown()
+    decoder = FrameDecoder(ecu.config.instance("/brake_valve").command)
+    decoded = [decoder.decode(m.data) for m in got]
+    assert all(reason is None for _, reason in decoded), decoded  # CRC valid, every counter the next one
+    pedal = [v["pedal_travel"] for v, _ in decoded]
+    assert 0.001 in pedal and 0.003 in pedal and pedal == sorted(pedal)
+    assert 40 <= len(got) <= 75  # every 10 ms (DBC cycle) for 0.6 s

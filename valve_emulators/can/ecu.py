@@ -165,6 +165,7 @@ class EcuEmulator:
         # (on the in-process bus the notifier gets only what plain python-can VirtualBus senders queue)
         self._notifier = can.Notifier(bus, [_EcuListener(self)], timeout=0.1)
         self._thread: threading.Thread | None = None
+        self._periodic: dict[str, tuple[Any, list[bytes]]] = {}  # namespace -> (cyclic task, its frames)
         self._stop = threading.Event()
         self._profile: Profile | None = None
         self.t0 = time.monotonic()
@@ -182,13 +183,19 @@ class EcuEmulator:
         return ns
 
     def set_values(self, namespace: str, values: Mapping[str, float]) -> None:
-        enc = self.encoders[self._ns(namespace)]
+        ns = self._ns(namespace)
+        enc = self.encoders[ns]
         unknown = sorted(set(values) - set(enc.topics))
         if unknown:
             raise KeyError(f"{namespace}: no command signals {unknown}; valid: {enc.topics}")
         with self._lock:
             for k, v in values.items():
                 enc.set(k, v)
+            periodic = self._periodic.get(ns)
+            if periodic is not None and enc.frames_changed(periodic[1]):
+                frames = enc.frames()
+                periodic[0].modify_data(self._messages(ns, frames))
+                self._periodic[ns] = (periodic[0], frames)
 
     def command(self, namespace: str) -> dict[str, float]:
         with self._lock:
@@ -239,9 +246,35 @@ class EcuEmulator:
             for log in (*self.sent_log.values(), *self.status_log.values()):
                 log.clear()
 
+    def _messages(self, ns: str, frames: list[bytes]) -> list[can.Message]:
+        cmd = self.config.instance(ns).command
+        return [can.Message(arbitration_id=cmd.frame_id, is_extended_id=cmd.is_extended, data=d) for d in frames]
+
+    def start_periodic(self) -> None:
+        """Send every instance's command with python-can's ``send_periodic`` at its cycle time.
+
+        For held commands (no profile, no script): each instance's task cycles
+        through its frames, one per counter value (:meth:`.FrameEncoder.frames`),
+        and :meth:`set_values` swaps their data without restarting the cycle
+        (``modify_data``). On SocketCAN the kernel's broadcast manager sends
+        them (no Python thread, the cycle exact); elsewhere a python-can
+        thread per instance. Frames are not recorded one by one here (``record``
+        needs :meth:`start`; a :class:`~.logs.BusRecorder` logs them).
+        :meth:`start` evaluates a profile or script at each frame's send
+        instant, which a prepared cycle cannot do.
+        """
+        if self._thread is not None or self._periodic:
+            return
+        self.t0 = time.monotonic()
+        with self._lock:
+            for inst in self.config.instances:
+                frames = self.encoders[inst.namespace].frames()
+                task = self.bus.send_periodic(self._messages(inst.namespace, frames), inst.command.cycle_s or 0.01)
+                self._periodic[inst.namespace] = (task, frames)
+
     def start(self, profile: Profile | None = None, rate_scale: float = 1.0) -> None:
         """Send every instance's command at its cycle time (``rate_scale`` x faster)."""
-        if self._thread is not None:
+        if self._thread is not None or self._periodic:
             return
         self._profile = profile
         self._stop.clear()
@@ -254,6 +287,10 @@ class EcuEmulator:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
+        with self._lock:
+            tasks, self._periodic = list(self._periodic.values()), {}
+        for task, _frames in tasks:
+            task.stop()
 
     def close(self) -> None:
         self.stop()

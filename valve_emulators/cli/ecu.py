@@ -160,7 +160,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"{inst.namespace} ({inst.valve}): {inst.command.name} {inst.command.label} every "
           f"{(inst.command.cycle_s or 0.01) * 1e3:g} ms; status {statuses}; "
           f"{args.profile} of {signal} [{spec.unit}] {base[signal]:g} -> {target:g}")
-    ecu.start(profile=lambda t: {inst.namespace: {signal: spec.clip(shape(t))}})
+    if args.profile == "hold":  # nothing changes: python-can's cyclic task (the broadcast manager on SocketCAN)
+        if args.write_sent:
+            _close(ecu, bus, rig, recorder)
+            return fail("--write-sent records the frames one by one: use a profile other than hold (or --log)")
+        ecu.start_periodic()
+    else:
+        ecu.start(profile=lambda t: {inst.namespace: {signal: spec.clip(shape(t))}})
     t_end = time.monotonic() + (5.0 if args.duration is None else args.duration)
     try:
         while time.monotonic() < t_end:
@@ -191,7 +197,8 @@ def _close(ecu: EcuEmulator, bus: can.BusABC, rig: object | None, recorder: BusR
 
 def _summary(ecu: EcuEmulator, ns: str) -> int:
     stats = ecu.stats[ns]
-    print(f"sent {stats.commands_sent} command frames, received {stats.status_frames} status frames"
+    sent = f"sent {stats.commands_sent} command frames" if stats.commands_sent else "commands by send_periodic"
+    print(f"{sent}, received {stats.status_frames} status frames"
           + (f", status E2E errors {stats.status_errors}" if stats.status_errors else ""))
     return 0 if stats.status_frames else 1
 
