@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -180,8 +181,48 @@ class _Recorder:
         return arr[:, names.index(name)]
 
 
-def _status_line(t: float, total: float, parts: list[str]) -> str:
-    return f"\r[{t:5.1f}/{total:.0f} s] " + " | ".join(parts) + " " * 4
+class LiveLine:
+    """The demo's live status: one line rewritten in place on a terminal, whole lines elsewhere.
+
+    On a terminal (``stream.isatty()``) every ``tty_period_s`` with a carriage
+    return; otherwise (a pipe, a log file, CI) a plain line every
+    ``plain_period_s``, so a log holds readable lines rather than one long
+    line of carriage returns.
+    """
+
+    def __init__(self, stream: TextIO | None = None, *, tty_period_s: float = 0.2,
+                 plain_period_s: float = 5.0) -> None:
+        self.stream = stream if stream is not None else sys.stdout
+        isatty = getattr(self.stream, "isatty", None)
+        self.tty = bool(isatty()) if isatty is not None else False
+        self.period_s = tty_period_s if self.tty else plain_period_s
+        self._last = -math.inf
+        self._open = False  # a terminal line not yet ended
+
+    def due(self, t: float) -> bool:
+        return t - self._last >= self.period_s
+
+    def show(self, t: float, total: float, parts: list[str]) -> None:
+        line = f"[{t:5.1f}/{total:.0f} s] " + " | ".join(parts)
+        if self.tty:
+            self.stream.write("\r" + line + " " * 4)
+            self._open = True
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+        self._last = t
+
+    def message(self, text: str) -> None:
+        """A line of its own (an event) between status lines."""
+        self.stream.write(("\n" if self._open else "") + text + "\n")
+        self.stream.flush()
+        self._open = False
+
+    def end(self) -> None:
+        if self._open:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._open = False
 
 
 def _show(script: Script, values: dict[str, float]) -> str:
@@ -246,7 +287,7 @@ def _run_in_process(scripts: list[Script], duration: float, tick: float) -> list
     for rt in runtimes:
         rt.start()
     t0 = time.monotonic()
-    last_status = 0.0
+    live = LiveLine()
     sent: dict = {}
     try:
         while (t := time.monotonic() - t0) < duration:
@@ -259,14 +300,13 @@ def _run_in_process(scripts: list[Script], duration: float, tick: float) -> list
                 outs = rt.outputs()
                 rec.add(t, cmds, outs)
                 parts.append(_show(s, {**cmds, **outs}) + f"  {rt.ticks / max(t, 1e-3):.0f} Hz")
-            if t - last_status > 0.2:
-                print(_status_line(t, duration, parts), end="", flush=True)
-                last_status = t
+            if t > 0.2 and live.due(t):
+                live.show(t, duration, parts)
             time.sleep(max(0.0, tick - (time.monotonic() - t0 - t)))
     finally:
         for rt in runtimes:
             rt.stop()
-    print()
+    live.end()
     return recs
 
 
@@ -336,7 +376,7 @@ def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir:
         else:
             raise RuntimeError(f"valve nodes not discovered within 60 s; see the logs in {log_dir}")
         t0 = time.monotonic()
-        last_status = -1.0
+        live = LiveLine()
         sent: dict = {}
         while (t := time.monotonic() - t0) < duration:
             parts = []
@@ -349,13 +389,12 @@ def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir:
                     pub.publish(scalar_message(mt, value))
                 rec.add(t, cmds, latest[s.valve])
                 parts.append(_show(s, {**cmds, **latest[s.valve]}) + f"  {rates.get(s.valve, '?')} Hz")
-            if t - last_status > 0.2:
-                print(_status_line(t, duration, parts), end="", flush=True)
-                last_status = t
+            if live.due(t):
+                live.show(t, duration, parts)
             end = t0 + t + tick
             while (rem := end - time.monotonic()) > 0:
                 executor.spin_once(timeout_sec=rem)
-        print()
+        live.end()
     finally:
         for p, _log in procs:
             if p.poll() is None:
@@ -385,7 +424,7 @@ class CanRun:
 
 
 def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: Path,
-                  rig_file: str = "rig_default.yaml") -> CanRun:
+                  rig_file: str = "rig_default.yaml", can_log: Path | None = None) -> CanRun:
     """The rig of ``rig_file`` (default: ``config/rig_default.yaml``), driven over CAN.
 
     Every instance of a valve in ``scripts`` is driven by that valve's script
@@ -409,9 +448,14 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
     session = RigSession(rig, log_dir)
     print(f"CAN: {session.description}", flush=True)
     print(f"rig {rig_file}: " + ", ".join(f"{inst.namespace} ({inst.valve})" for inst in rig.valves), flush=True)
-    tty = sys.stdout.isatty()
+    live = LiveLine()
+    recorder = None
     try:
         session.start()
+        if can_log is not None:  # every frame on the bus, from a bus of its own (candump's view)
+            from .can.logs import BusRecorder
+
+            recorder = BusRecorder(can_log, session.interface, session.channel)
         ecu = session.open_ecu(record=True)
         config = session.config
         recs = []
@@ -428,30 +472,27 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
         t0 = time.monotonic()
         # the ECU evaluates each script as it sends that instance's frame (at its DBC cycle)
         ecu.drive({rec.namespace: rec.script.commands for rec in recs}, t0)
-        last_status = -1.0
         frames0 = {inst.namespace: ecu.stats[inst.namespace].status_frames for inst in rig.valves}
         while (t := time.monotonic() - t0) < duration:
             parts = []
             for e in session.poll():
-                print("\n" + e, flush=True)
+                live.message(e)
             for rec in recs:
                 ns, s = rec.namespace, rec.script
                 cmds = ecu.command(ns)
                 reading = ecu.latest(ns)
                 outs = dict(reading.values) if reading is not None else {}
                 rec.add(t, ecu.command(ns), outs)
-                if t - last_status > (0.2 if tty else 5.0):
+                if live.due(t):
                     rate = (ecu.stats[ns].status_frames - frames0[ns]) / max(t, 1e-3)
                     flags = "".join(f for f, on in (("F", reading.fault), ("S", reading.stale)) if on) \
                         if reading else "?"
                     parts.append(f"{ns} " + _show(s, {**cmds, **outs}).split(": ", 1)[1]
                                  + f" {rate:.0f}/s{' ' + flags if flags else ''}")
             if parts:
-                line = _status_line(t, duration, parts)
-                print(line if tty else line.lstrip("\r"), end="" if tty else "\n", flush=True)
-                last_status = t
+                live.show(t, duration, parts)
             time.sleep(max(0.0, tick - (time.monotonic() - t0 - t)))
-        print()
+        live.end()
         with ecu._lock:
             sent = {ns: list(v) for ns, v in ecu.sent_log.items()}
             statuses = {ns: list(v) for ns, v in ecu.status_log.items()}
@@ -461,6 +502,8 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
                                    t0_wall)
         return CanRun(recs, session.description, sent, statuses, config, rig)
     finally:
+        if recorder is not None:
+            print(f"logged {recorder.stop()} CAN frames to {can_log}", flush=True)
         session.stop()
 
 
@@ -498,8 +541,12 @@ def check(run: CanRun, goal: float = 0.01) -> tuple[str, bool]:
 
 
 def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_process: bool = False,
-        tick: float = 0.01, via: str = "can", check_goal: float | None = None) -> list[Path]:
+        tick: float = 0.01, via: str = "can", check_goal: float | None = None,
+        can_log: Path | None = None) -> list[Path]:
     """Run the demo; returns the files written.
+
+    ``can_log`` (over CAN only): record every frame on the bus to that file
+    (``.log`` candump -L, ``.asc``, ``.blf``: :mod:`.can.logs`).
 
     ``check_goal`` (over CAN only): compare the status frames with ``simulate``
     of the recorded commands and raise :class:`CheckFailedError` (after writing
@@ -508,6 +555,8 @@ def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_p
     unknown = [v for v in valves if v not in SCRIPTS]
     if unknown:
         raise ValueError(f"no demo script for {', '.join(unknown)}; valid: {', '.join(sorted(SCRIPTS))}")
+    if can_log is not None and (in_process or via != "can"):
+        raise ValueError("--can-log records the CAN bus: it needs --via can (and no --in-process)")
     scripts = [SCRIPTS[v] for v in valves]
     total = duration or max(s.duration for s in scripts)
     if in_process or via != "can":  # over CAN the ECU samples the scripts at its frame cycles
@@ -524,7 +573,7 @@ def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_p
         print(f"mode: {how}, ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, "
               f"discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
         if via == "can":
-            can_run = _run_over_can(scripts, total, tick, out_dir)
+            can_run = _run_over_can(scripts, total, tick, out_dir, can_log=can_log)
             recs = can_run.recorders
         else:
             recs = _run_processes(scripts, total, tick, out_dir)
@@ -541,6 +590,8 @@ def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_p
     png = out_dir / "demo.png"
     plot(recs, png)
     written.append(png)
+    if can_log is not None:
+        written.append(can_log)
     if check_goal is not None:
         if via != "can" or in_process:
             raise ValueError("--check compares the CAN status frames with simulate: it needs --via can")
