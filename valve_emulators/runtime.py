@@ -70,6 +70,17 @@ class Diagnostics:
     values: dict[str, str] = field(default_factory=dict)
 
 
+@dataclass
+class _StagedReset:
+    """A :meth:`ValveRuntime.reset_to_rest` waiting for the real-time thread."""
+
+    model: ValveModel
+    rest: np.ndarray
+    head: int  # inputs queued before this index are dropped
+    done: threading.Event = field(default_factory=threading.Event)
+    model_time: float = float("nan")
+
+
 class _Sink:
     def __init__(self, rate_hz: float, every: int, callback: OutputSink, name: str) -> None:
         self.rate_hz = float(rate_hz)
@@ -126,6 +137,9 @@ class ValveRuntime:
         self.inbox = rt.Inbox()
         self._staged_model: ValveModel | None = None
         self._staged_rate: float | None = None
+        self._staged_reset: _StagedReset | None = None
+        #: :meth:`reset_to_rest` calls applied
+        self.rest_resets = 0
         self.stepper = self._new_stepper(model, rate_hz, None, model.default_inputs())
         self._outputs = rt.OutputRing(len(model.outputs))
         self._sinks: list[_Sink] = []
@@ -283,11 +297,39 @@ class ValveRuntime:
             self._staged_rate = float(rate_hz)
             self._clock[rt.CK_STOP] = 1
 
+    def reset_to_rest(self, timeout: float = 2.0) -> float:
+        """Put the valve back to rest, as a freshly started runtime with this model is; returns the model time.
+
+        Rest: the inputs at their defaults, the state at the model's rest state
+        for them (what :meth:`__init__` starts from), the solver history and
+        the watchdog's timer restarted, and every input queued before this
+        call dropped (inputs submitted after it are kept). Model time, the
+        grid and the cumulative statistics go on. The real-time thread applies
+        it between two ticks, as a staged parameter change (within a tick, so
+        this waits at most ``timeout`` s for it: TimeoutError, the reset then
+        still pending); on a stopped runtime it applies here.
+        """
+        model = self.model
+        rest = model.rest_state(model.fail_safe_inputs(model.default_inputs()))  # here, not in the tick
+        staged = _StagedReset(model, rest, int(self.inbox.counters[0]))
+        with self._lock:
+            self._staged_reset = staged
+            self._clock[rt.CK_STOP] = 1
+        if not self.running:
+            self._apply_staged()
+        if not staged.done.wait(timeout):
+            raise TimeoutError(f"the real-time thread did not apply the reset within {timeout:g} s")
+        return staged.model_time
+
     def _apply_staged(self) -> bool:
         with self._lock:
             staged_model, self._staged_model = self._staged_model, None
             staged_rate, self._staged_rate = self._staged_rate, None
+            staged_reset, self._staged_reset = self._staged_reset, None
         if staged_model is None and staged_rate is None:
+            if staged_reset is not None:
+                self._apply_reset(staged_reset)
+                return True
             return False
         if staged_model is not None:
             self.model = staged_model
@@ -303,7 +345,28 @@ class ValveRuntime:
             sink.every = self._every(sink.rate_hz)
             sink.next_k = 0
         self._sinks_changed.set()
+        if staged_reset is not None:
+            self._apply_reset(staged_reset)
         return True
+
+    def _apply_reset(self, staged: _StagedReset) -> None:
+        """(the real-time thread, between chunks) See :meth:`reset_to_rest`."""
+        model = self.model
+        rest = staged.rest if staged.model is model else \
+            model.rest_state(model.fail_safe_inputs(model.default_inputs()))  # the model changed meanwhile
+        stepper = self.stepper
+        stepper.u[:] = model.default_inputs()
+        stepper.set_rest_state(rest)
+        stepper.reset(rest)  # state and solver history; model time and the grid go on
+        inbox = self.inbox
+        with inbox._lock:
+            inbox.counters[1] = max(int(inbox.counters[1]), staged.head)
+        self._clock[rt.CK_WD_LAST] = time.monotonic_ns()
+        self._clock[rt.CK_WD_TRIPPED] = 0
+        self._last_outputs = stepper.outputs()
+        self.rest_resets += 1
+        staged.model_time = stepper.time
+        staged.done.set()
 
     def _regrid(self, origin_ns: int) -> None:
         """A new grid from ``origin_ns`` = the wall instant of the current model time (mapping kept)."""
@@ -354,7 +417,7 @@ class ValveRuntime:
             with self._lock:
                 if self._stop.is_set():
                     break
-                if self._staged_model is not None or self._staged_rate is not None:
+                if self._staged_model is not None or self._staged_rate is not None or self._staged_reset is not None:
                     continue
                 clock[rt.CK_STOP] = 0
             self.stepper.realtime_chunk(clock, self._t_base, self.inbox, self._hist, timespec,
@@ -564,6 +627,7 @@ class ValveRuntime:
             "watchdog": "tripped" if self.watchdog_tripped else "ok",
             "watchdog_trips": new["trips"],
             "solver_resets": self.resets,
+            "rest_resets": self.rest_resets,
             "solver_substeps": stats.accepted,
             "solver_rejected_substeps": stats.rejected,
             "model_time_s": self.model_time(),

@@ -11,7 +11,10 @@ Topics (relative, so ``__ns:=/truck/front`` namespaces a whole valve):
   with the ROS time of the wall instant the model time stands for; and
   ``outputs`` (``sensor_msgs/JointState``, the interface outputs in one
   stamped message, which PlotJuggler and Foxglove plot as they are);
-* ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``) at 1 Hz.
+* ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``) at 1 Hz;
+* the service ``~/reset`` (``std_srvs/Trigger``): the valve back to rest, as
+  the node starts (:meth:`ValveRuntime.reset_to_rest`), e.g. between two test
+  cases; the response says from which model time.
 
 With ``can_interface`` set the node is its own CAN endpoint (the HIL path):
 it opens its own python-can bus with receive filters for its command frame,
@@ -49,6 +52,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import FluidPressure, JointState
+from std_srvs.srv import Trigger
 
 from ..can.mapping import MappingError
 from ..models import create, model_class
@@ -197,6 +201,7 @@ class ValveNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_service(Trigger, "~/reset", self._on_reset)
         self._cpu_mark = (time.monotonic(), _process_cpu())
         # ROS time minus monotonic time: stamps are the ROS time of the wall instant a model time stands for
         self._ros_minus_monotonic = self.get_clock().now().nanoseconds * 1e-9 - time.monotonic()
@@ -343,6 +348,15 @@ class ValveNode(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [status, *extra]
         self._diag_pub.publish(arr)
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        try:
+            model_time = self.runtime.reset_to_rest()
+        except TimeoutError as exc:
+            response.success, response.message = False, str(exc)
+        else:
+            response.success, response.message = True, f"at rest from model time {model_time:.6f} s"
+        return response
 
     # -- parameters --------------------------------------------------------------------
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
