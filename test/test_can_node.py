@@ -18,11 +18,11 @@ rclpy = pytest.importorskip("rclpy")
 
 import can  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
-from rosutil import NodeProcess, Probe  # noqa: E402
 from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 
 from valve_emulators.can.ecu import EcuEmulator  # noqa: E402
 from valve_emulators.can.mapping import load  # noqa: E402
+from valve_emulators.testing import NodeProcess, Probe  # noqa: E402
 
 NS = "/can_node_test/brake"
 INCH = 0.0254

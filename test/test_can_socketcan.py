@@ -41,12 +41,12 @@ rclpy = pytest.importorskip("rclpy")
 can = pytest.importorskip("can")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
-from rosutil import NodeProcess, Probe  # noqa: E402
 from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from valve_emulators.models import VALVES, create  # noqa: E402
 from valve_emulators.simulate import simulate  # noqa: E402
+from valve_emulators.testing import NodeProcess, Probe  # noqa: E402
 
 BRAKE = "/brake_valve"
 START_TIMEOUT = 240.0  # the guest imports several times slower than the host

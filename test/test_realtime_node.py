@@ -11,7 +11,8 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rosutil import NodeProcess, Probe  # noqa: E402
+
+from valve_emulators.testing import NodeProcess, Probe  # noqa: E402
 
 NS = f"/rt_node_{os.getpid()}"
 

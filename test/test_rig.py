@@ -76,9 +76,8 @@ def _zombie_segments() -> int:
 
 @pytest.mark.skipif(importlib.util.find_spec("rclpy") is None, reason="needs rclpy")
 def test_a_killed_node_is_restarted_and_the_rest_of_the_rig_keeps_its_rate(tmp_path):
-    from rosutil import Probe
-
     from valve_emulators.rig.status import DiagnosticsMonitor
+    from valve_emulators.testing import Probe
 
     rig = parse_rig({"rig": {"name": "fault", "valves": [
         {"valve": "brake_valve", "namespace": "/fault/a"},
@@ -144,10 +143,10 @@ def test_up_stops_cleanly_on_sigterm_without_orphans(tmp_path):
 
 @pytest.mark.skipif(importlib.util.find_spec("rclpy") is None, reason="needs rclpy")
 def test_a_topic_flood_at_10x_does_not_cost_the_valve_its_rate(tmp_path):
-    from rosutil import NodeProcess, Probe
     from std_msgs.msg import Float64
 
     from valve_emulators.rig.status import DiagnosticsMonitor
+    from valve_emulators.testing import NodeProcess, Probe
 
     node = NodeProcess("brake_valve_node", "--ros-args", "-r", "__ns:=/flood", log=tmp_path / "node.log")
     monitor = DiagnosticsMonitor("flood_monitor")
@@ -188,10 +187,10 @@ def _can_mount_tmpfs(path: Path) -> bool:
 @pytest.mark.skipif(importlib.util.find_spec("rclpy") is None, reason="needs rclpy")
 def test_the_recorder_stops_cleanly_when_its_disk_fills_and_keeps_a_valid_bag(tmp_path):
     from rosbags.highlevel import AnyReader
-    from rosutil import Probe
     from std_msgs.msg import Float64
 
     from valve_emulators.record import Recorder
+    from valve_emulators.testing import Probe
 
     disk = tmp_path / "small_disk"
     if not _can_mount_tmpfs(disk):

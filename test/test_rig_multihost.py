@@ -101,9 +101,9 @@ rclpy = pytest.importorskip("rclpy")
 
 import yaml  # noqa: E402
 from netns import Host, can_make_namespaces, two_hosts  # noqa: E402
-from rosutil import node_command  # noqa: E402
 
 from valve_emulators.can.mapping import load  # noqa: E402
+from valve_emulators.testing import node_command  # noqa: E402
 
 
 def own_domain() -> str:
