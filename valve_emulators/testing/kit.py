@@ -100,6 +100,8 @@ class Recording:
         self.t0: float | None = None
         #: the latest the node reported an input reaching it after its tick, while this recording ran (s)
         self.input_lateness_s = 0.0
+        #: inputs without a stamp were seen (others publishing the per-input topics): timed by their receipt here
+        self.unstamped_inputs = False
         self._lock = threading.Lock()
         self._t: list[float] = []
         self._y: list[list[float]] = []
@@ -118,10 +120,11 @@ class Recording:
             self._t.append(stamp)
             self._y.append(list(values))
 
-    def _add_input(self, t: float, name: str, value: float) -> None:
+    def _add_input(self, t: float, name: str, value: float, stamped: bool = True) -> None:
         if t < self.t_begin or name not in self.input_names:
             return
         with self._lock:
+            self.unstamped_inputs |= not stamped
             self._events.append((t, self.input_names.index(name), float(value)))
 
     # -- reading ---------------------------------------------------------------------------
@@ -212,9 +215,11 @@ class Comparison:
     ran before it arrived cannot take it, so the node applies it at the start
     of the tick it arrives in: up to a latency plus a tick later than the
     offline replay does. A recorded sample at ``t`` is therefore compared with
-    the range the offline signal spans over ``[t - max_delay, t]``
+    the range the offline signal spans over ``[t - max_delay, t + max_lead]``
     (:attr:`lower`, :attr:`upper`); its error is how far outside that range it
-    lies (0 inside). ``max_delay`` 0: sample against sample.
+    lies (0 inside). ``max_lead`` > 0 where inputs were timed by their receipt
+    at the probe, which may be later than at the node. Both 0: sample against
+    sample.
     """
 
     time: np.ndarray
@@ -224,6 +229,7 @@ class Comparison:
     upper: dict[str, np.ndarray]
     units: dict[str, str]
     max_delay: float
+    max_lead: float = 0.0
     #: what the node said about its own timing (late inputs, time jumps, the watchdog), for the report
     notes: list[str] = field(default_factory=list)
 
@@ -244,7 +250,8 @@ class Comparison:
 
     def report(self) -> str:
         span = self.time[-1] if len(self.time) else 0.0
-        lines = [f"{len(self.time)} samples over {span:.3f} s, input delay allowed {self.max_delay * 1e3:g} ms"]
+        lines = [f"{len(self.time)} samples over {span:.3f} s, input timing allowed -{self.max_delay * 1e3:.3g} / "
+                 f"+{self.max_lead * 1e3:.3g} ms"]
         for name in self.recorded:
             err = np.abs(self.error(name))
             unit = self.units.get(name, "")
@@ -273,26 +280,28 @@ class Comparison:
 
 
 def compare(time: np.ndarray, recorded: Mapping[str, np.ndarray], offline_time: np.ndarray,
-            offline: Mapping[str, np.ndarray], *, max_delay: float = 0.005,
+            offline: Mapping[str, np.ndarray], *, max_delay: float = 0.005, max_lead: float = 0.0,
             units: Mapping[str, str] | None = None) -> Comparison:
     """A :class:`Comparison` of samples ``recorded`` at ``time`` with a finer ``offline`` trace."""
     time = np.asarray(time, dtype=np.float64)
     offline_time = np.asarray(offline_time, dtype=np.float64)
     lo_idx = np.searchsorted(offline_time, time - max_delay, side="left")
-    hi_idx = np.searchsorted(offline_time, time, side="right")
+    hi_idx = np.searchsorted(offline_time, time + max_lead, side="right")
     at, lower, upper = {}, {}, {}
     for name, y_off in offline.items():
         y_off = np.asarray(y_off, dtype=np.float64)
         at[name] = np.interp(time, offline_time, y_off)
         before = np.interp(time - max_delay, offline_time, y_off)
-        lo, hi = np.minimum(at[name], before), np.maximum(at[name], before)
+        after = np.interp(time + max_lead, offline_time, y_off)
+        lo = np.minimum(np.minimum(at[name], before), after)
+        hi = np.maximum(np.maximum(at[name], before), after)
         for k in np.nonzero(hi_idx > lo_idx)[0]:
             window = y_off[lo_idx[k]:hi_idx[k]]
             lo[k] = min(lo[k], window.min())
             hi[k] = max(hi[k], window.max())
         lower[name], upper[name] = lo, hi
     return Comparison(time, {n: np.asarray(recorded[n], dtype=np.float64) for n in offline}, at, lower, upper,
-                      dict(units or {}), float(max_delay))
+                      dict(units or {}), float(max_delay), float(max_lead))
 
 
 # -- one valve under test ----------------------------------------------------------------------
@@ -366,7 +375,7 @@ class EmulatedValve:
 
     def _input_callback(self, name: str, field_name: str) -> Callable[[float, Any], None]:
         def callback(_t: float, msg: Any) -> None:
-            self.recording._add_input(self.probe.ros_now(), name, getattr(msg, field_name))
+            self.recording._add_input(self.probe.ros_now(), name, getattr(msg, field_name), stamped=False)
 
         return callback
 
@@ -642,6 +651,7 @@ class EmulatedValve:
         names = list(signals or rec.output_names)
         recorded = {n: y[:, rec._out_index(n)] for n in names}
         result = compare(t, recorded, res.time, {n: res.column(n) for n in names}, max_delay=max_delay,
+                         max_lead=max_delay if rec.unstamped_inputs else 0.0,
                          units={n: self.units.get(n, "") for n in names})
         if self._diag is not None:
             d = self._diag[3]
