@@ -1,4 +1,8 @@
-"""ament_python package that also installs with plain pip (no ROS needed)."""
+"""ament_python package that also installs with plain pip (no ROS needed for the models, simulate, bench).
+
+The requirement lists are plain literals: test/test_dependencies.py reads them
+(without running setup) and checks every import of the package against them.
+"""
 
 from glob import glob
 
@@ -14,6 +18,39 @@ NODES = [
     "can_bridge_node = valve_emulators.nodes.can_bridge_node:main",
 ]
 
+#: what every command needs (README, Dependencies)
+INSTALL_REQUIRES = [
+    "numpy>=1.26",
+    "scipy>=1.11",
+    "numba>=0.59",
+    "pyyaml>=6",
+    "matplotlib>=3.7",
+    "python-can>=4.2",
+    "cantools>=39",
+]
+
+EXTRAS_REQUIRE = {
+    # the nodes, `up`, `record` and the testing kit without a ROS install: ROS 2 Jazzy as PyPI wheels
+    # (with a ROS install from apt, rosdep installs these from package.xml instead)
+    "ros": [
+        "ros-jazzy-rclpy>=7.1",
+        "ros-jazzy-rmw-fastrtps-cpp>=8.4",
+        "ros-jazzy-std-msgs>=5.3",
+        "ros-jazzy-sensor-msgs>=5.3",
+        "ros-jazzy-diagnostic-msgs>=5.3",
+        "ros-jazzy-std-srvs>=5.3",
+    ],
+    # `record` writes, `gap` reads rosbag2 bags (MCAP and sqlite3) without ROS
+    "bags": ["rosbags>=0.10"],
+    # the pytest plugin valve_emulators.testing
+    "test": ["pytest>=8"],
+}
+
+ENTRY_POINTS = {
+    "console_scripts": ["valve-emulators = valve_emulators.cli:main"] + NODES,
+    "pytest11": ["valve_emulators.testing = valve_emulators.testing"],
+}
+
 setup(
     name=PACKAGE,
     version="0.1.0",
@@ -25,19 +62,12 @@ setup(
         (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
     ],
     python_requires=">=3.10",
-    install_requires=[
-        "numpy>=1.26",
-        "scipy>=1.11",
-        "numba>=0.59",
-        "pyyaml>=6",
-        "matplotlib>=3.7",
-    ],
+    install_requires=INSTALL_REQUIRES,
+    extras_require=EXTRAS_REQUIRE,
     zip_safe=False,
     maintainer="valve_emulators developers",
     maintainer_email="dev@valve-emulators.invalid",
     description="Real-time HIL emulators of fluid-power valves for ROS 2 and CAN",
-    license="Apache-2.0",
-    entry_points={
-        "console_scripts": ["valve-emulators = valve_emulators.cli:main"] + NODES,
-    },
+    license="Apache-2.0",  # LICENSE (picked up by setuptools)
+    entry_points=ENTRY_POINTS,
 )
