@@ -131,7 +131,7 @@ class ValveFactory:
 
     def __call__(self, valve: str, namespace: str = "/", parameters: Mapping[str, Any] | None = None, *,
                  params_file: str | Path | None = None, in_process: bool = False) -> EmulatedValve:
-        key = (valve, namespace, tuple(sorted((parameters or {}).items())), str(params_file), in_process)
+        key = (valve, namespace, repr(sorted((parameters or {}).items())), str(params_file), in_process)
         running = self._valves.get(key)
         if running is not None and (running.process is None or running.process.running()):
             running.reset()
