@@ -203,3 +203,18 @@ def test_full_garbage_collections_are_off_while_a_runtime_runs_and_back_after(br
     finally:
         runtime.stop()
     assert gc.get_threshold() == before and gc.get_freeze_count() == 0
+
+
+def test_submit_accepts_exactly_what_the_models_input_check_accepts(brake):
+    """submit's fast bounds check is the model's check_input: same accept/refuse for edge values."""
+    runtime = ValveRuntime(brake, rate_hz=1000.0, publish_rate_hz=10.0, input_timeout_s=10.0)
+    for sig in brake.inputs:
+        span = sig.maximum - sig.minimum
+        for value in (float("nan"), float("inf"), -float("inf"), sig.minimum, sig.maximum,
+                      sig.minimum - 1e-9 * span, sig.maximum + 1e-9 * span, 0.5 * (sig.minimum + sig.maximum)):
+            expected = brake.check_input(sig.name, value)
+            got = runtime.submit_ns(sig.name, value, time.monotonic_ns())
+            assert (got is None) == (expected is None), (sig.name, value, got, expected)
+            if expected is not None:
+                assert got == expected
+    assert runtime.submit_ns("no_such_input", 1.0) == brake.check_input("no_such_input", 1.0)

@@ -39,6 +39,7 @@ this one class.
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -126,6 +127,7 @@ class ValveRuntime:
         self.max_catch_up_s = float(max_catch_up_s)
         self._names = model.input_names()
         self._index = {n: i for i, n in enumerate(self._names)}
+        self._bounds = _input_bounds(model)
         self._lock = threading.Lock()
         self.inbox = rt.Inbox()
         self._staged_model: ValveModel | None = None
@@ -327,6 +329,7 @@ class ValveRuntime:
             return False
         if staged_model is not None:
             self.model = staged_model
+            self._bounds = _input_bounds(staged_model)
             self._set_watchdog(staged_model)
         old = self.stepper
         wall_ns = int(round(self.wall_time(old.time) * 1e9))
@@ -384,14 +387,17 @@ class ValveRuntime:
 
     def submit_ns(self, name: str, value: float, t_recv_ns: int | None = None) -> str | None:
         """:meth:`submit` with the receive time in ``time.monotonic_ns()`` ns."""
-        reason = self.model.check_input(name, float(value))
+        value = float(value)
+        bounds = self._bounds.get(name)  # the usual case without the model's generic check (~2 us a value)
+        reason = None if bounds is not None and math.isfinite(value) and bounds[0] <= value <= bounds[1] \
+            else self.model.check_input(name, value)
         if reason is not None:
             with self._lock:
                 self.rejected[name] = self.rejected.get(name, 0) + 1
                 self.last_rejection = reason
                 self._rejections_since_report += 1
             return reason
-        if not self.inbox.put(self._index[name], float(value), t_recv_ns):
+        if not self.inbox.put(self._index[name], value, t_recv_ns):
             return "input queue full"
         return None
 
@@ -625,6 +631,10 @@ class ValveRuntime:
             "model_time_s": self.model_time(),
         }
         return Diagnostics(level, message, {k: _fmt(v) for k, v in values.items()})
+
+
+def _input_bounds(model: ValveModel) -> dict[str, tuple[float, float]]:
+    return {s.name: (float(s.minimum), float(s.maximum)) for s in model.inputs}
 
 
 def _fmt(value: Any) -> str:
