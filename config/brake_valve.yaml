@@ -51,25 +51,25 @@
       # -- initial conditions (Appendix B, "Initial Conditions") --------------
       q10_initial: -0.002032     # [m] Appendix B: q10_0 = -0.08 in exhaust clearance at zero travel
       q15_initial: -9.13e-5      # [m] Appendix B: q15_0 = -9.13e-5 m inlet rubber compression
-      q2_initial: 0.0            # [m] Appendix B: q2_0 = 0, graduation spring not compressed
+      q2_initial: 0.0            # [m | -0.01 .. 0.01] Appendix B: q2_0 = 0, graduation spring not compressed
       q5_initial: 0.0742442      # [m] Appendix B: q5_0 = (3.66 - 0.7370) in piston return spring compression
       q38_initial: 1.0381e-7     # [m^3] Appendix B: q38_0 = 1.0381e-7 m^3
       # -- regularisation (ours; tests show they move no published number) ----
-      orifice_dp_transition: 50.0   # [Pa] chosen: sqrt(|dp|) blended to laminar below 50 Pa (issue: 10-100 Pa changes < 0.01 psi)
-      contact_width: 1.0e-6          # [m] chosen: seat-contact forces and areas faded in over 1 um (C1 smoothstep)
+      orifice_dp_transition: 50.0   # [Pa | 0 .. 5.0e+3] chosen: sqrt(|dp|) blended to laminar below 50 Pa (issue: 10-100 Pa changes < 0.01 psi)
+      contact_width: 1.0e-6          # [m | 0 .. 1.0e-4] chosen: seat-contact forces and areas faded in over 1 um (C1 smoothstep)
       # -- unmodelled effects named by the thesis (ours; shipped values = off,
       #    the thesis numbers are unchanged; the gap diagnosis fits them) -----
-      piston_stiction: 0.0           # [N] chosen: 0 = off (thesis eq. 3.11 only); breakaway force of the balance-piston o-ring (Karnopp stick band, slides at stiction_coulomb_ratio of it), sec. 4.1 "static friction holds the balance piston in place"
-      poppet_stiction: 0.0           # [N] chosen: 0 = off (thesis eq. 3.13 Coulomb only); breakaway force of the poppet o-ring above it (sec. 5.2 stick/slip)
-      stiction_coulomb_ratio: 0.5    # [-] chosen: sliding (Coulomb) level of the extra o-ring friction as a share of the breakaway force; rubber o-rings slide at about half their breakaway force (used only if a stiction > 0)
+      piston_stiction: 0.0           # [N | 0 .. 2.0e+3] chosen: 0 = off (thesis eq. 3.11 only); breakaway force of the balance-piston o-ring (Karnopp stick band, slides at stiction_coulomb_ratio of it), sec. 4.1 "static friction holds the balance piston in place"
+      poppet_stiction: 0.0           # [N | 0 .. 2.0e+3] chosen: 0 = off (thesis eq. 3.13 Coulomb only); breakaway force of the poppet o-ring above it (sec. 5.2 stick/slip)
+      stiction_coulomb_ratio: 0.5    # [- | 0 .. 1] chosen: sliding (Coulomb) level of the extra o-ring friction as a share of the breakaway force; rubber o-rings slide at about half their breakaway force (used only if a stiction > 0)
       stiction_viscous_velocity: 3.0e-3  # [m/s] chosen: the o-ring's viscous friction equals its breakaway force at 3 mm/s sliding (rubber seal friction grows with speed; damps the stick approach so where it sticks varies smoothly; used only if a stiction > 0)
       stick_velocity: 1.0e-3         # [m/s] chosen: Karnopp band, below 1 mm/s an o-ring is stuck; above the stepper's 0.6 mm/s piston velocity tolerance so sticking is resolved (used only if a stiction > 0)
-      seal_leak_depth: 0.0           # [m] chosen: 0 = off (perfect seal, eqs. 3.20/3.26); rubber compression below which a seat passes air, sec. 2.1 item 1 "fluid will begin to flow while the rubber sealing material is still in contact"
+      seal_leak_depth: 0.0           # [m | 0 .. 5.0e-3] chosen: 0 = off (perfect seal, eqs. 3.20/3.26); rubber compression below which a seat passes air, sec. 2.1 item 1 "fluid will begin to flow while the rubber sealing material is still in contact"
       exhaust_flow_coefficient: 1.0  # [-] chosen: 1 = eq. 3.26 as printed (no discharge coefficient); < 1 = a restricted exhaust (muffler), the gap benchmark's out-of-catalogue truth
       poppet_open_stop: 4.0e-3       # [m] chosen: the listing has no travel limit (on a pedal step its poppet flies 177 mm open); 4 mm lies above the 3.8 mm of a 0.4 in apply in 0.1 s and far above the 0.53 mm of the thesis experiments
       poppet_stop_stiffness: 1.0e+7  # [N/m] chosen: metal stop (and the floor at -inlet_rubber_height) holding the ~20 kN an instant 0.3 in pedal step puts through the graduation spring to 2 mm; a 3.8 kHz contact mode the L-stable stepper damps
       poppet_stop_damping: 5.8e+2    # [N s/m] chosen: 0.7 of critical damping of the 17.4 g poppet on the stop
       graduation_spring_damping: 4.0e+1  # [N s/m] chosen: rubber loss of the graduation block (not in the thesis, whose undamped block lets a step release ring as a limit cycle, piston +-5.7 mm, for seconds): loss factor ~0.19 of NBR/neoprene, i.e. 0.094 of the 424 N s/m critical damping of the 157 g piston on the 286 kN/m block below its knee
       # -- finite reservoir (model variant finite_reservoir only; sec. 2.1 item 2, sec. 5.2) --
-      reservoir_volume: 2.0e-2       # [m^3] chosen: a 20 L truck service reservoir (FMVSS 121 S5.1.2 asks for at least 12x the combined service brake chamber volume)
+      reservoir_volume: 2.0e-2       # [m^3 | 1.0e-4 .. 1.0e+4] chosen: a 20 L truck service reservoir (FMVSS 121 S5.1.2 asks for at least 12x the combined service brake chamber volume)
       reservoir_recharge_time: 3.0e+1  # [s] chosen: a truck compressor refills a service reservoir in tens of seconds (governor cut-in to cut-out)

@@ -75,10 +75,10 @@
       friction_stribeck_velocity: 1.000000e-03 # [m/s] chosen: Stribeck velocity (inactive at ratio 1)
       friction_bristle_stiffness: 1.000000e+06 # [N/m] chosen: sigma_0, ~20 um presliding displacement at 20 N
       friction_bristle_damping: 3.000000e+02   # [N s/m] chosen: sigma_1 ~ 2 sqrt(sigma_0 m_mp)
-      friction_viscous: 0.000000e+00           # [N s/m] chosen: sigma_2 = 0 (viscous friction is b_mp of Table 2)
+      friction_viscous: 0.000000e+00           # [N s/m | 0 .. 1.0e+5] chosen: sigma_2 = 0 (viscous friction is b_mp of Table 2)
       friction_velocity_smoothing: 1.000000e-06  # [m/s] chosen: |v| smoothed below 1 um/s
       # -- unmodelled in the paper, neutral as shipped (the gap diagnosis' catalogue, docs/gap.md) --
-      pilot_friction: 0.000000e+00       # [N] sec. 4 / Table 1: "the friction in the pilot stage is negligible": 0 (off); > 0 = Coulomb friction with stiction on the armature-pilot, eq. 7 (Karnopp, physics/friction.py)
+      pilot_friction: 0.000000e+00       # [N | 0 .. 1.0e+2] sec. 4 / Table 1: "the friction in the pilot stage is negligible": 0 (off); > 0 = Coulomb friction with stiction on the armature-pilot, eq. 7 (Karnopp, physics/friction.py)
       pilot_stick_velocity: 2.000000e-03 # [m/s] chosen: Karnopp stick band of the pilot friction, 2x the stepper's 1 mm/s velocity tolerance (atol of v_p) so sticking is resolved; used only if pilot_friction > 0
       oil_viscosity: 2.784000e-02        # [Pa s] chosen: 32 cSt x 870 kg/m^3, ISO VG 32 at the paper's 42 C test temperature (the oil the laminar_dp_* are sized for); the gap diagnosis' temperature effect changes it
       laminar_reference_viscosity: 2.784000e-02  # [Pa s] chosen: the viscosity laminar_dp_pilot / laminar_dp_main are sized for (= oil_viscosity: the transitions are the parameters as shipped); transition dP scales with (oil_viscosity / this)^2

@@ -45,7 +45,7 @@
       cd_inlet: 5.0e-1               # [1] eq. 18 C_din; calibrated (0.8 first): the charge must be flow-limited for lift to follow the delay
       cd_outlet: 8.0e-1              # [1] eq. 18 C_dout, cylinder to outlet chamber (chosen)
       cd_outlet_port: 7.0e-1         # [1] eq. 46 C_doutL, outlet curtain to atmosphere (chosen)
-      gas_dp_transition: 1.0e+2      # [Pa] chosen: regularisation, gas law blended to laminar below 100 Pa (physics/gas.py)
+      gas_dp_transition: 1.0e+2      # [Pa | 0 .. 1.0e+4] chosen: regularisation, gas law blended to laminar below 100 Pa (physics/gas.py)
       # -- port valves (eqs. 32-50) -----------------------------------------------------
       port_inner_radius: 2.5e-3      # [m] chosen: r1 of eqs. 10, 33, 43, 50: 5 mm port
       port_outer_radius: 3.5e-3      # [m] chosen: r2 of eqs. 14, 32, 34, 49: 7 mm cup (closing force 4 N at 30 psig)
@@ -60,7 +60,7 @@
       outlet_chamber_dead_length: 2.0e-3  # [m] chosen: outlet chamber passage volume as 2 mm of the r2 bore (eq. 46 is singular at z = 0)
       port_stop_stiffness: 2.0e+5    # [N/m] chosen: port valve travel stops, 20 um under the 4 N closing force
       port_stop_damping: 7.0e+1      # [N s/m] chosen: 1.4 of critical: the poppets do not bounce (a bounce re-opens the inlet and moves the lift 0.3 mm)
-      inlet_area_width: 1.0e-5       # [m] chosen: regularisation, eq. 10's step of A_in faded in over 10 um of w
+      inlet_area_width: 1.0e-5       # [m | 0 .. 1.0e-3] chosen: regularisation, eq. 10's step of A_in faded in over 10 um of w
       # -- hydraulic latch and damper (eqs. 25-31) ------------------------------------------
       oil_density: 8.7e+2            # [kg/m^3] engine oil at ~40 C (rho_oil of eqs. 25-30)
       oil_exponent: 2.0e+2           # [1] c of eq. 27 (P V^c = const, "c large enough"): bulk modulus c P, 200 MPa at 1 MPa (aerated oil)
@@ -68,14 +68,14 @@
       cap_clearance: 2.0e-6          # [m] chosen: radial clearance cap/bore, A_oil - A_cap of eq. 31 (0.05 mm^2)
       damper_engage_lift: 1.0e-3     # [m] sec. 4.2: p1 of eq. 31, the damper engages "roughly 1 mm away from its seat"
       damper_passage_radius: 1.4e-4  # [m] chosen: r_pass of eq. 31, for a ~0.14 m/s final approach
-      damper_blend_width: 1.0e-4     # [m] chosen: regularisation, eq. 31's switch at p1 blended over 0.1 mm
+      damper_blend_width: 1.0e-4     # [m | 0 .. 1.0e-2] chosen: regularisation, eq. 31's switch at p1 blended over 0.1 mm
       cd_oil_in: 7.0e-1              # [1] eq. 25 C_doilin (chosen)
       cd_oil_out: 7.0e-1             # [1] eq. 29 C_doilout (chosen)
       check_valve_area: 1.5e-5       # [m^2] chosen: 4.4 mm check valve parallel to the on/off valve (Fig. 1)
-      check_valve_dp: 2.0e+4         # [Pa] chosen: regularisation, check valve opens over 0.2 bar of reverse pressure difference
+      check_valve_dp: 2.0e+4         # [Pa | 0 .. 2.0e+6] chosen: regularisation, check valve opens over 0.2 bar of reverse pressure difference
       latch_valve_area: 1.5e-5       # [m^2] chosen: on/off valve open area
       latch_valve_solenoid: 1.0e+0   # [1] secs. 2.1, 3.2: the on/off valve that traps the oil follows solenoid 1 (2.0: sec. 2.2's "S2")
-      oil_dp_transition: 1.0e+3      # [Pa] chosen: regularisation, oil orifice blended to laminar below 1 kPa (physics/orifice.py)
+      oil_dp_transition: 1.0e+3      # [Pa | 0 .. 1.0e+5] chosen: regularisation, oil orifice blended to laminar below 1 kPa (physics/orifice.py)
       # -- spool valves (eq. 51) and solenoids (eq. 52) ------------------------------------
       spool_mass: 5.0e-3             # [kg] chosen: m_spool of eq. 51, spool plus armature of a small push-pull solenoid
       spool_damping: 1.0e+0          # [N s/m] chosen: C_s of eq. 51
@@ -83,14 +83,14 @@
       spool_spring_preload: 4.0e-3   # [m] chosen: delta_s of eq. 51, 4 N return force
       spool_stroke: 1.0e-3           # [m] chosen: x0 of eq. 51
       spool_switch_position: 5.0e-4  # [m] chosen: the spool lands switch the ports at mid stroke
-      spool_switch_width: 3.0e-4     # [m] chosen: the ports change over across 0.3 mm of spool travel
+      spool_switch_width: 3.0e-4     # [m | 0 .. 3.0e-2] chosen: the ports change over across 0.3 mm of spool travel
       spool_stop_stiffness: 1.0e+5   # [N/m] chosen: spool end stops
       spool_stop_damping: 2.0e+1     # [N s/m] chosen: ~0.5 of critical for the spool stops
       coil_resistance: 1.2e+1        # [ohm] chosen: 12 V / 1 A small push-pull solenoid (STP2416-015, sec. 4.1)
       coil_inductance: 1.44e-2       # [H] chosen: L/R = 1.2 ms; with b, K_s, delta_s: 2.9 ms from the edge to the ports switching (sec. 3.2: "about 2-3 ms")
       drive_voltage: 1.2e+1          # [V] chosen: 12 V supply of the low-side switch (sec. 4.1)
       clamp_voltage: 2.4e+1          # [V] chosen: active (zener) clamp of the low-side IGBT at turn-off; the spool returns 1.2 ms after the edge
-      clamp_current: 1.0e-2          # [A] chosen: regularisation, the clamp fades out below 10 mA
+      clamp_current: 1.0e-2          # [A | 0 .. 1.0] chosen: regularisation, the clamp fades out below 10 mA
       solenoid_force_b: 1.0e+1       # [N/A^2] chosen: b of eq. 52, 10 N at 1 A
       solenoid_force_a: 5.0e-3       # [m] chosen: a of eq. 52, force falls 17 % over the stroke
-      contact_width: 1.0e-6          # [m] chosen: regularisation, every end stop faded in over 1 um (physics/contact.py)
+      contact_width: 1.0e-6          # [m | 0 .. 1.0e-4] chosen: regularisation, every end stop faded in over 1 um (physics/contact.py)

@@ -44,7 +44,7 @@
       spool_damping: 1.0e+0            # [N s/m] chosen: viscous shear in the spool clearance, mu pi d l / delta = 0.02 Pa s * pi * 3.5 mm * 15 mm / 4 um = 0.8; the pilot restrictions damp the spool far more (~100 N s/m)
       spool_spring_stiffness: 4.4654e+4 # [N/m] calibrated to Table 1 (flow gain): the paper's spool spring stiffness "is known" but not given
       spool_stroke: 6.0e-4             # [m] chosen: end caps at +-0.6 mm, beyond the fully uncovered slot (lap + slot length)
-      lap: 7.5e-6                      # [m] paper eq. 30: 0.005 mm < l_p < 0.01 mm; the middle (overlapped; measured "about +0.01 mm")
+      lap: 7.5e-6                      # [m | -3.0e-4 .. 3.0e-4] paper eq. 30: 0.005 mm < l_p < 0.01 mm; the middle (overlapped; measured "about +0.01 mm")
       slot_width: 7.4788e-3            # [m] calibrated to Table 1 (saturation current): metering slot width w (area w P_o, "opening proportional to the spool movement")
       slot_length: 3.0e-4              # [m] chosen: axial slot length; port fully uncovered at P_o = 0.3 mm; lap = 2.5 % of it, a servo valve by the paper's 3 % rule
       port_passage_area: 1.5219e-6      # [m^2] calibrated to Table 1 (saturation flow): fixed passage of the unmetered service ports in series with each metering edge (Figs. 15-16)
@@ -58,7 +58,7 @@
       orifice_dp_transition: 1.0e+4    # [Pa] chosen: sqrt(|dp|) blended to laminar below 0.1 bar (0.26 % of the 38 bar pilot span)
       contact_width: 1.0e-7            # [m] chosen: stop forces faded in over 0.1 um
       # -- unmodelled in the paper, neutral as shipped (the gap diagnosis' catalogue, docs/gap.md) --
-      line_loss_coefficient: 0.0e+0    # [Pa s^2/m^6] paper: "pressure drop due to these elements as well as the friction in pipes" (not modelled): 0 (off); > 0 = a loss k Q_L |Q_L| in each service line A and B, taken off the metering edges' drops (eqs. 27-29: drops in series add)
+      line_loss_coefficient: 0.0e+0    # [Pa s^2/m^6 | 0 .. 1.0e+16] paper: "pressure drop due to these elements as well as the friction in pipes" (not modelled): 0 (off); > 0 = a loss k Q_L |Q_L| in each service line A and B, taken off the metering edges' drops (eqs. 27-29: drops in series add)
       oil_viscosity: 2.0e-2            # [Pa s] chosen: mineral oil at the test temperature (the 0.02 Pa s of spool_damping), the viscosity the discharge coefficients hold for; the gap diagnosis' temperature effect changes it
       discharge_reference_viscosity: 2.0e-2  # [Pa s] chosen: = oil_viscosity, the viscosity at which orifice/nozzle_discharge_coefficient hold; away from it the pilot restrictions' C_d follow Lichtarowicz 1/C_d = 1/C_du + K/Re (physics/orifice.py viscous_discharge_factor); equal as shipped: no effect
       orifice_reynolds_constant: 4.25e+1     # [1] chosen: Lichtarowicz et al. 1965, K = 20 (1 + 2.25 l/d) with l/d = 0.5 for the inlet orifice (chosen length); Re ~ 900 at null: C_d changes by ~4 % per doubling of the viscosity

@@ -55,11 +55,14 @@ def test_overrides_and_errors_name_the_valid_parameters(tmp_path):
     assert model.value("D4") == 0.07
     with pytest.raises(ParameterError, match="valid: .*D1"):
         create("brake_valve", overrides={"D44": 1.0})
-    with pytest.raises(ParameterError, match="must be > 0"):
+    with pytest.raises(ParameterError, match="D4 = -1 m is outside its plausible range"):
         create("brake_valve", overrides={"D4": -1.0})
+    with pytest.raises(ParameterError, match="D1 must exceed the poppet body D3"):
+        create("brake_valve", overrides={"D1": 0.02})
     with pytest.raises(ParameterError, match="finite"):
         create("brake_valve", overrides={"D4": float("nan")})
-    assert parse_assignments(["physics.D4=0.07", "D1=2.5e-2"]) == {"D4": 0.07, "D1": 0.025}
+    assert {k: p.value for k, p in parse_assignments(["physics.D4=0.07", "D1=2.5e-2"]).items()} == {"D4": 0.07,
+                                                                                                    "D1": 0.025}
     f = tmp_path / "p.yaml"
     f.write_text("/**:\n  ros__parameters:\n    physics:\n      D4: 0.065\n")
     assert create("brake_valve", params_file=f).value("D4") == 0.065

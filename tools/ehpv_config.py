@@ -184,7 +184,7 @@ def render(cal):
       friction_stribeck_velocity: 1.000000e-03 # [m/s] chosen: Stribeck velocity (inactive at ratio 1)
       friction_bristle_stiffness: 1.000000e+06 # [N/m] chosen: sigma_0, ~20 um presliding displacement at 20 N
       friction_bristle_damping: 3.000000e+02   # [N s/m] chosen: sigma_1 ~ 2 sqrt(sigma_0 m_mp)
-      friction_viscous: 0.000000e+00           # [N s/m] chosen: sigma_2 = 0 (viscous friction is b_mp of Table 2)
+      friction_viscous: 0.000000e+00           # [N s/m | 0 .. 1.0e+5] chosen: sigma_2 = 0 (viscous friction is b_mp of Table 2)
       friction_velocity_smoothing: 1.000000e-06  # [m/s] chosen: |v| smoothed below 1 um/s
       # -- tables ---------------------------------------------------------------------------
       solenoid_gap: {lst([x*1e-3 for x in gap_mm])}  # [m] chosen: Fig. 4 gap axis x = y_p,max - y_p (eq. 2)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from ..params import ParameterFile
 from .base import Signal, StateVar, ValveModel
 
 #: valve name -> "module:Class"
@@ -45,7 +46,14 @@ def model_class(name: str, variant: str | None = None) -> type[ValveModel]:
 
 
 def create(name: str, variant: str | None = None, **kwargs: Any) -> ValveModel:
-    """Instantiate the model registered as ``name`` (optionally a variant)."""
+    """Instantiate the model registered as ``name`` (optionally a variant).
+
+    Without ``variant``, a ``params_file`` that sets ``model`` selects it (as
+    it does for the node given that file).
+    """
+    if variant is None and kwargs.get("params_file") is not None:
+        setting = ParameterFile.load(kwargs["params_file"]).node.get("model")
+        variant = setting.value if setting is not None else None
     return model_class(name, variant)(**kwargs)
 
 

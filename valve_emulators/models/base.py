@@ -14,6 +14,7 @@ and two compiled functions with fixed signatures::
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -100,9 +101,12 @@ class ValveModel:
         missing = [n for n in self.parameter_names if n not in params]
         if missing:
             raise ParameterError(f"{path}: missing model parameters {missing}")
+        #: the node settings of ``params_file`` (checked; ``simulate`` takes its ``rate_hz``)
+        self.file_settings: dict[str, Parameter] = {}
         if params_file is not None:
             extra = ParameterFile.load(params_file)
-            params = merge(params, {k: v.value for k, v in extra.model.items()}, what=self.name)
+            params = merge(params, extra.model, what=self.name)
+            self.file_settings = extra.node
         if overrides:
             params = merge(params, dict(overrides), what=self.name)
         self.node_defaults: dict[str, Parameter] = shipped.node
@@ -112,8 +116,16 @@ class ValveModel:
 
     # -- parameters ------------------------------------------------------
     def _pack(self, params: Mapping[str, Parameter]) -> np.ndarray:
-        values = {n: check_numeric(n, params[n].value) for n in self.parameter_names}
-        self.validate(values)
+        values = {n: check_numeric(n, params[n].value, params[n].origin) for n in self.parameter_names}
+        try:
+            self.validate(values)
+        except ParameterError as exc:  # name where the values it names came from
+            text = str(exc)
+            origins = sorted({params[n].origin for n in params if params[n].origin
+                              and "[overridden]" in params[n].source and re.search(rf"\b{n}\b", text)})
+            if origins:
+                raise ParameterError(f"{', '.join(origins)}: {text}") from None
+            raise
         return np.array([values[n] for n in self.parameter_names], dtype=np.float64)
 
     def validate(self, values: Mapping[str, float]) -> None:
