@@ -9,14 +9,20 @@ sub-tick event mechanism the node uses for message receive times).
 
 from __future__ import annotations
 
+import codecs
 import csv
 import math
+import re
+from array import array
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
 from .models.base import ValveModel
+from .params import check_setting
 from .stepper import FixedRateStepper
 
 
@@ -35,34 +41,87 @@ class Trace:
         return len(self.time)
 
 
+#: ``simulate`` holds every output of every tick: at most this much (so a trace
+#: whose time column spans years is refused, not allocated)
+MAX_OUTPUT_BYTES = 256 * 2**20
+#: input rows read at most (each row is held as 8 bytes per column)
+MAX_ROWS = 5_000_000
+#: longest CSV line read
+MAX_LINE_BYTES = 2**20
+#: a tick is placed to this fraction of itself: larger times cannot be resolved in float64
+TIME_RESOLUTION_TICKS = 1e-3
+_NUMBER = re.compile(r"^\s*[-+]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|inf|infinity|nan)\s*$",
+                     re.IGNORECASE)
+
+
+def _text_lines(fh: BinaryIO, path: Path) -> Iterator[str]:
+    """The file's lines as text: UTF-8 (a leading BOM dropped), each line bounded."""
+    lineno = 0
+    while True:
+        raw = fh.readline(MAX_LINE_BYTES + 1)
+        if not raw:
+            return
+        lineno += 1
+        if len(raw) > MAX_LINE_BYTES:
+            raise TraceError(f"{path}:{lineno}: line longer than {MAX_LINE_BYTES} bytes")
+        if lineno == 1 and raw.startswith(codecs.BOM_UTF8):
+            raw = raw[len(codecs.BOM_UTF8):]
+        try:
+            yield raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise TraceError(f"{path}:{lineno}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at column "
+                             f"{exc.start + 1})") from None
+
+
 def read_csv(path: str | Path) -> Trace:
-    """Read a trace; raises :class:`TraceError` for anything malformed."""
+    """Read a trace; raises :class:`TraceError` for anything malformed.
+
+    Numbers are plain decimal (``1e30``, ``.5``, ``nan``, ``inf``; no digit
+    separators); an empty field is NaN. At most :data:`MAX_ROWS` data rows.
+    """
     path = Path(path)
     try:
-        with path.open(newline="") as fh:
-            rows = list(csv.reader(fh))
+        fh = path.open("rb")
     except OSError as exc:
         raise TraceError(f"{path}: {exc.strerror or exc}") from exc
-    rows = [r for r in rows if r and not r[0].lstrip().startswith("#")]
-    if not rows:
-        raise TraceError(f"{path}: empty file")
-    header = [h.strip() for h in rows[0]]
-    if "time" not in header:
-        raise TraceError(f"{path}: no 'time' column (header: {', '.join(header)})")
-    if len(set(header)) != len(header):
-        raise TraceError(f"{path}: duplicate column names in {header}")
-    data = []
-    for lineno, row in enumerate(rows[1:], start=2):
-        if len(row) != len(header):
-            raise TraceError(f"{path}:{lineno}: {len(row)} fields, header has {len(header)}")
+    header: list[str] | None = None
+    columns: list[array] = []
+    lineno = 0
+    with fh:
+        reader = csv.reader(_text_lines(fh, path))
         try:
-            data.append([float(v) if v.strip() != "" else math.nan for v in row])
-        except ValueError as exc:
-            raise TraceError(f"{path}:{lineno}: not a number ({exc})") from exc
-    if not data:
+            for row in reader:
+                lineno = reader.line_num
+                if not row or row[0].lstrip().startswith("#"):
+                    continue
+                if header is None:
+                    header = [h.strip() for h in row]
+                    if "time" not in header:
+                        raise TraceError(f"{path}:{lineno}: no 'time' column (header: {', '.join(header)})")
+                    if len(set(header)) != len(header):
+                        raise TraceError(f"{path}:{lineno}: duplicate column names in {header}")
+                    columns = [array("d") for _ in header]
+                    continue
+                if len(row) != len(header):
+                    raise TraceError(f"{path}:{lineno}: {len(row)} fields, header has {len(header)}")
+                if len(columns[0]) >= MAX_ROWS:
+                    raise TraceError(f"{path}:{lineno}: more than {MAX_ROWS} data rows (simulate's input limit)")
+                for col, name, v in zip(columns, header, row):
+                    if v.strip() == "":
+                        col.append(math.nan)
+                    elif _NUMBER.match(v):
+                        col.append(float(v))
+                    else:
+                        raise TraceError(f"{path}:{lineno}: {name} = {v.strip()[:40]!r} is not a number")
+        except csv.Error as exc:
+            raise TraceError(f"{path}:{reader.line_num}: not CSV ({exc})") from None
+        except OSError as exc:
+            raise TraceError(f"{path}: {exc.strerror or exc}") from exc
+    if header is None:
+        raise TraceError(f"{path}: empty file")
+    if not len(columns[0]):
         raise TraceError(f"{path}: no data rows")
-    arr = np.array(data, dtype=np.float64)
-    cols = {h: arr[:, i] for i, h in enumerate(header)}
+    cols = {h: np.frombuffer(c, dtype=np.float64).copy() for h, c in zip(header, columns)}
     time = cols.pop("time")
     return Trace(time, cols)
 
@@ -105,6 +164,31 @@ def check_inputs(model: ValveModel, trace: Trace, *, allow_extra: bool = False) 
     return u
 
 
+def check_run(model: ValveModel, t0: float, span: float, rate_hz: float) -> int:
+    """Ticks of a run of ``span`` s from ``t0`` at ``rate_hz``, or TraceError beyond the limits.
+
+    The limits: outputs of every tick within :data:`MAX_OUTPUT_BYTES`; times
+    small enough that float64 places a tick to :data:`TIME_RESOLUTION_TICKS`.
+    """
+    if not (math.isfinite(t0) and math.isfinite(span) and span >= 0.0):
+        raise TraceError(f"time span {span!r} s from {t0!r} s is not a finite, non-negative span")
+    t_max = TIME_RESOLUTION_TICKS / rate_hz / np.finfo(np.float64).eps
+    t_end = max(abs(t0), abs(t0 + span))
+    if t_end > t_max:
+        raise TraceError(f"time {t_end:g} s is too large to place a {1.0 / rate_hz:g} s tick to "
+                         f"{TIME_RESOLUTION_TICKS:g} of a tick in float64 (|time| must stay below {t_max:.3g} s at "
+                         f"{rate_hz:g} Hz); shift the time column to start near 0")
+    ticks = math.ceil(span * rate_hz - 1e-9) if span > 0 else 0
+    row_bytes = 8 * (len(model.outputs) + 2)
+    max_ticks = MAX_OUTPUT_BYTES // row_bytes - 1
+    if ticks > max_ticks:
+        raise TraceError(f"{span:g} s at {rate_hz:g} Hz is {ticks} ticks ({ticks * row_bytes / 2**30:.3g} GiB of "
+                         f"outputs); simulate holds at most {MAX_OUTPUT_BYTES // 2**20} MiB of outputs, {max_ticks} "
+                         f"ticks of {model.name} ({max_ticks / rate_hz:g} s at {rate_hz:g} Hz): split the trace or "
+                         "lower the rate")
+    return int(ticks)
+
+
 @dataclass
 class SimulationResult:
     time: np.ndarray
@@ -126,12 +210,12 @@ def simulate(model: ValveModel, time: np.ndarray, inputs: np.ndarray, rate_hz: f
     one output row per tick, including the initial state at ``time[0]``.
     ``stepper_options`` (``rtol``, ``max_attempts``) go to the stepper.
     """
-    rate = float(rate_hz or model.default_rate_hz)
+    rate = check_setting("rate_hz", rate_hz or model.default_rate_hz, "simulate")
     time = np.asarray(time, dtype=np.float64)
     inputs = np.asarray(inputs, dtype=np.float64).reshape(len(time), -1)
     t0 = float(time[0])
     span = float(time[-1] - t0) if duration is None else float(duration)
-    n_ticks = int(math.ceil(span * rate - 1e-9)) if span > 0 else 0
+    n_ticks = check_run(model, t0, span, rate)
     rest = model.rest_state(model.fail_safe_inputs(inputs[0]))
     stepper = FixedRateStepper(model, rate, inputs=inputs[0], rest_state=rest, **stepper_options)
     stepper.reset(model.rest_state(inputs[0]), time=t0)

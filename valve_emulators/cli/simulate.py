@@ -7,8 +7,8 @@ import time
 
 import numpy as np
 
-from ..params import ParameterError
-from ..simulate import TraceError, check_inputs, read_csv, signal_hint, simulate, write_csv
+from ..params import ParameterError, check_setting, parse_scalar
+from ..simulate import TraceError, check_inputs, check_run, read_csv, signal_hint, simulate, write_csv
 from .common import add_model_arguments, fail, model_from_args
 
 
@@ -22,17 +22,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_model_arguments(p)
     p.add_argument("--inputs", required=True, metavar="IN.csv")
     p.add_argument("--out", required=True, metavar="OUT.csv")
-    p.add_argument("--rate", type=float, default=None, metavar="HZ", help="tick rate (default: the valve's node rate)")
+    p.add_argument("--rate", default=None, metavar="HZ",
+                   help="tick rate, 1-100000 Hz (default: rate_hz of --params, else the valve's node rate)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         model = model_from_args(args)
+        if args.rate is not None:
+            rate = check_setting("rate_hz", parse_scalar(args.rate, f"--rate {args.rate}"), f"--rate {args.rate}")
+        elif "rate_hz" in model.file_settings:
+            rate = float(model.file_settings["rate_hz"].value)
+        else:
+            rate = None
     except (ParameterError, ValueError) as exc:
         return fail(str(exc))
-    if args.rate is not None and not (args.rate > 0):
-        return fail("--rate must be positive")
     try:
         trace = read_csv(args.inputs)
     except TraceError as exc:
@@ -41,10 +46,17 @@ def run(args: argparse.Namespace) -> int:
         u = check_inputs(model, trace)
     except TraceError as exc:
         return fail(f"{args.inputs}: {exc}")
+    try:
+        check_run(model, float(trace.time[0]), float(trace.time[-1] - trace.time[0]), rate or model.default_rate_hz)
+    except TraceError as exc:
+        return fail(f"{args.inputs}: {exc}")
     t_wall = time.perf_counter()
-    res = simulate(model, trace.time, u, args.rate)
+    res = simulate(model, trace.time, u, rate)
     wall = time.perf_counter() - t_wall
-    write_csv(args.out, res.time, res.output_names, res.outputs)
+    try:
+        write_csv(args.out, res.time, res.output_names, res.outputs)
+    except OSError as exc:
+        return fail(f"{args.out}: {exc.strerror or exc}")
     failed = int(np.count_nonzero(res.status == 2))
     span = res.time[-1] - res.time[0]
     print(f"{model.name}: {len(res.time) - 1} ticks at {res.stepper.rate_hz:g} Hz ({span:g} s simulated in "

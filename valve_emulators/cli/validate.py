@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import pkgutil
 
+from .. import validation
 from ..params import ParameterError
 from .common import add_model_arguments, fail, model_from_args
 
@@ -24,7 +26,14 @@ def run(args: argparse.Namespace) -> int:
         model = model_from_args(args)
     except (ParameterError, ValueError) as exc:
         return fail(str(exc))
-    module = importlib.import_module(f"valve_emulators.validation.{model.name}")
+    try:
+        module = importlib.import_module(f"valve_emulators.validation.{model.name}")
+    except ModuleNotFoundError as exc:
+        if exc.name != f"valve_emulators.validation.{model.name}":
+            raise
+        have = sorted(m.name for m in pkgutil.iter_modules(validation.__path__))
+        return fail(f"{model.name} has no validation module (valve_emulators/validation/{model.name}.py: its paper's "
+                    f"published numbers); valves with one: {', '.join(have)}")
     rows = module.report(model)
     print(f"{model.title}: {model.source}\n")
     print("| quantity | published | model | unit | tolerance | ok |")
