@@ -39,10 +39,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from ..models import VALVES, create, model_class
-from ..params import PHYSICS, ParameterError, ParameterFile, check_numeric, config_dir
+from ..params import PHYSICS, Parameter, ParameterError, ParameterFile, check_setting, config_dir, load_yaml, read_text
 
 _NAMESPACE = re.compile(r"^(/[A-Za-z][A-Za-z0-9_]*)+$")
 _NODE_SETTINGS = ("rate_hz", "publish_rate_hz", "input_timeout_s", "realtime_priority")
@@ -155,9 +153,38 @@ def _resolve(name: str, base: Path | None, what: str) -> Path:
     raise RigError(f"{what}: file {name!r} not found (looked in {', '.join(str(c.parent) for c in candidates)})")
 
 
-def parse_rig(doc: Any, path: Path | None = None) -> RigSpec:
-    """Validate a parsed rig document (see the module docstring)."""
-    where = str(path) if path else "rig"
+#: supervisor settings: (lower, upper, whole number)
+SUPERVISOR_SETTINGS: dict[str, tuple[float, float, bool]] = {
+    "max_restarts": (0.0, 1000.0, True),
+    "restart_window_s": (0.001, 86400.0, False),
+    "stop_timeout_s": (0.001, 600.0, False),
+}
+
+
+def _supervisor_value(name: str, value: Any, where: str) -> float:
+    lo, hi, whole = SUPERVISOR_SETTINGS[name]
+    kind = "a whole number" if whole else "a number"
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
+        raise RigError(f"{where}: supervisor: {name} must be {kind} in [{lo:g}, {hi:g}], got {value!r}")
+    if not lo <= value <= hi or (whole and value != int(value)):
+        raise RigError(f"{where}: supervisor: {name} = {value!r} must be {kind} in [{lo:g}, {hi:g}]")
+    return float(value)
+
+
+def parse_rig(doc: Any, path: Path | None = None, lines: dict[tuple[str, ...], int] | None = None) -> RigSpec:
+    """Validate a parsed rig document (see the module docstring).
+
+    ``lines`` (from :func:`valve_emulators.params.load_yaml`) adds the line of
+    each key to the messages.
+    """
+    name = str(path) if path else "rig"
+    lines = lines or {}
+
+    def at(*keys: Any) -> str:
+        line = lines.get(("rig", *map(str, keys)))
+        return f"{name}:{line}" if line else name
+
+    where = name
     if not isinstance(doc, dict) or not isinstance(doc.get("rig"), dict):
         raise RigError(f"{where}: expected a top-level 'rig:' mapping")
     rig = doc["rig"]
@@ -170,9 +197,9 @@ def parse_rig(doc: Any, path: Path | None = None) -> RigSpec:
     if not isinstance(entries, list) or not entries:
         raise RigError(f"{where}: 'valves' must be a non-empty list")
     valves: list[ValveInstance] = []
-    seen: set[str] = set()
+    seen: dict[str, int] = {}
     for i, entry in enumerate(entries):
-        label = f"{where}: valves[{i}]"
+        label = f"{at('valves', i)}: valves[{i}]"
         if not isinstance(entry, dict):
             raise RigError(f"{label}: expected a mapping with 'valve' and 'namespace'")
         bad = set(entry) - {"valve", "namespace", "params", "set", "model", *_NODE_SETTINGS}
@@ -186,33 +213,42 @@ def parse_rig(doc: Any, path: Path | None = None) -> RigSpec:
         if not isinstance(ns, str) or not _NAMESPACE.match(ns):
             raise RigError(f"{label}: namespace {ns!r} must look like /truck/primary")
         inst = ValveInstance(valve, ns)
-        if inst.node_name in seen:
-            raise RigError(f"{label}: {inst.node_name} appears twice")
-        seen.add(inst.node_name)
+        if ns in seen:
+            raise RigError(f"{label}: namespace {ns} appears twice (valves[{seen[ns]}] is there: two valves in one "
+                           "namespace publish and subscribe the same topics, their data would mix)")
+        seen[ns] = i
         if entry.get("params") is not None:
-            inst.params = _resolve(str(entry["params"]), base, label)
+            if not isinstance(entry["params"], str):
+                raise RigError(f"{label}: 'params' must be a file name, got {entry['params']!r}")
+            inst.params = _resolve(entry["params"], base, label)
         overrides = entry.get("set") or {}
         if not isinstance(overrides, dict):
             raise RigError(f"{label}: 'set' must map physical parameter names to numbers")
+        physics = {}
+        for k, v in overrides.items():
+            line = lines.get(("rig", "valves", str(i), "set", str(k)))
+            physics[str(k)] = Parameter(str(k), v, origin=f"set.{k}" + (f" (line {line})" if line else ""))
         try:
-            inst.physics = {str(k): check_numeric(str(k), v) for k, v in overrides.items()}
             for key in _NODE_SETTINGS:
                 if key in entry:
-                    inst.settings[key] = check_numeric(key, entry[key])
+                    inst.settings[key] = check_setting(key, entry[key], f"{at('valves', i, key)}: valves[{i}]")
         except ParameterError as exc:
-            raise RigError(f"{label}: {exc}") from None
+            raise RigError(str(exc)) from None
         variant = entry.get("model")
         if variant is not None:
-            inst.settings["model"] = str(variant)
+            if not isinstance(variant, str):
+                raise RigError(f"{label}: 'model' must be a variant name, got {variant!r}")
+            inst.settings["model"] = variant
         # the node would fail at start-up on any of these: fail here, before anything starts
         try:
             file_params = ParameterFile.load(inst.params) if inst.params else None
             if file_params is not None and "model" in file_params.node and variant is None:
                 variant = str(file_params.node["model"].value)
             model_class(valve, variant)
-            create(valve, variant=variant, overrides=inst.physics, params_file=inst.params)
+            model = create(valve, variant=variant, overrides=physics, params_file=inst.params)
         except (ParameterError, ValueError) as exc:
             raise RigError(f"{label} ({ns}): {exc}") from None
+        inst.physics = {k: model.parameters[k].value for k in physics}
         valves.append(inst)
 
     if "can" in rig and "can_bridge" in rig:
@@ -221,7 +257,10 @@ def parse_rig(doc: Any, path: Path | None = None) -> RigSpec:
     bridge_doc = rig.get(key) or {}
     if not isinstance(bridge_doc, dict):
         raise RigError(f"{where}: '{key}' must be a mapping")
-    bridge = BridgeSpec(enabled=bool(bridge_doc.get("enabled", bool(bridge_doc))))
+    enabled = bridge_doc.get("enabled", bool(bridge_doc))
+    if not isinstance(enabled, bool):
+        raise RigError(f"{at(key, 'enabled')}: {key}: enabled must be true or false, got {enabled!r}")
+    bridge = BridgeSpec(enabled=enabled)
     bridge.path = str(bridge_doc.get("path", "in_node" if key == "can" else "bridge"))
     if bridge.path not in CAN_PATHS:
         raise RigError(f"{where}: {key}: path must be one of {', '.join(CAN_PATHS)}, got {bridge.path!r}")
@@ -236,17 +275,20 @@ def parse_rig(doc: Any, path: Path | None = None) -> RigSpec:
                            f"with path: in_node the valve nodes are the CAN endpoints")
 
     sup_doc = rig.get("supervisor") or {}
-    try:
-        sup = SupervisorSpec(
-            max_restarts=int(sup_doc.get("max_restarts", 3)),
-            restart_window_s=check_numeric("restart_window_s", sup_doc.get("restart_window_s", 60.0)),
-            stop_timeout_s=check_numeric("stop_timeout_s", sup_doc.get("stop_timeout_s", 10.0)),
-        )
-    except (ParameterError, TypeError, ValueError) as exc:
-        raise RigError(f"{where}: supervisor: {exc}") from None
+    if not isinstance(sup_doc, dict):
+        raise RigError(f"{at('supervisor')}: 'supervisor' must be a mapping")
+    unknown = sorted(map(str, set(sup_doc) - set(SUPERVISOR_SETTINGS)))
+    if unknown:
+        raise RigError(f"{at('supervisor', unknown[0])}: supervisor: unknown key(s) {unknown}; valid: "
+                       + ", ".join(SUPERVISOR_SETTINGS))
+    defaults = SupervisorSpec()
+    values = {k: _supervisor_value(k, sup_doc[k], at("supervisor", k)) if k in sup_doc else getattr(defaults, k)
+              for k in SUPERVISOR_SETTINGS}
+    sup = SupervisorSpec(max_restarts=int(values["max_restarts"]), restart_window_s=float(values["restart_window_s"]),
+                         stop_timeout_s=float(values["stop_timeout_s"]))
     domain = rig.get("ros_domain_id")
-    if domain is not None and not (isinstance(domain, int) and 0 <= domain <= 232):
-        raise RigError(f"{where}: ros_domain_id must be an integer 0-232")
+    if domain is not None and (isinstance(domain, bool) or not (isinstance(domain, int) and 0 <= domain <= 232)):
+        raise RigError(f"{at('ros_domain_id')}: ros_domain_id must be an integer 0-232, got {domain!r}")
     return RigSpec(str(rig.get("name", path.stem if path else "rig")), path, valves, bridge, sup, domain)
 
 
@@ -259,7 +301,7 @@ def load_rig(path: str | Path) -> RigSpec:
         except RigError:
             raise RigError(f"rig file {str(path)!r} not found") from None
     try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise RigError(f"{path}: not valid YAML: {exc}") from None
-    return parse_rig(doc, path.resolve())
+        doc, lines = load_yaml(read_text(path), str(path))
+    except ParameterError as exc:
+        raise RigError(str(exc)) from None
+    return parse_rig(doc, path.resolve(), lines)
