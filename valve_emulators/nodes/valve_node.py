@@ -52,23 +52,14 @@ from sensor_msgs.msg import FluidPressure, JointState
 
 from ..can.mapping import MappingError
 from ..models import create, model_class
-from ..params import PHYSICS, ParameterError, check_numeric
+from ..params import NODE_SETTINGS, PHYSICS, ParameterError
+from ..params import Parameter as ModelParameter
 from ..rig.supervisor import die_with_supervisor
 from ..runtime import DEFAULT_MAX_CATCH_UP_S, ValveRuntime
 from .messages import message_type, scalar_message
+from .updates import ParameterUpdater
 
 _LEVELS = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus.ERROR}
-_NODE_PARAMETERS = {
-    # name: (description, lower, upper)
-    "rate_hz": ("model tick rate (Hz); the thread sleeps to absolute deadlines", 1.0, 100000.0),
-    "publish_rate_hz": ("output publish rate (Hz), at most rate_hz", 0.1, 100000.0),
-    "input_timeout_s": ("watchdog: fail-safe inputs after this long without a command (s)", 0.001, 86400.0),
-    "internal_publish_rate_hz": ("publish rate of the internal (non-interface) outputs (Hz); 0 = never", 0.0, 100000.0),
-    "realtime_priority": ("SCHED_FIFO priority (1-99) of the real-time thread, 0 = normal scheduling; needs "
-                          "CAP_SYS_NICE (root or a memlock/rtprio limit), set at start only", 0.0, 99.0),
-    "max_catch_up_s": ("a real-time thread woken this far behind the wall clock jumps model time forward "
-                       "(state held, reported) instead of catching up (s)", 0.001, 60.0),
-}
 _NODE_DEFAULTS = {"internal_publish_rate_hz": 10.0, "realtime_priority": 0.0,
                   "max_catch_up_s": DEFAULT_MAX_CATCH_UP_S}
 _CAN_PARAMETERS = {
@@ -135,7 +126,8 @@ class ValveNode(Node):
                 ParameterDescriptor(type=ParameterType.PARAMETER_STRING,
                                     description=f"model variant: {' | '.join(names)}"),
             ).value
-        for name, (desc, lo, hi) in _NODE_PARAMETERS.items():
+        for name, setting in NODE_SETTINGS.items():
+            desc, lo, hi = setting.description, setting.lower, setting.upper
             default = defaults.node_defaults[name].value if name in defaults.node_defaults else None
             if name == "rate_hz" and default is None:
                 default = base_cls.default_rate_hz
@@ -162,7 +154,9 @@ class ValveNode(Node):
                 overrides[pname] = float(declared)
         self._overrides = overrides
         self._variant = variant
-        model = create(valve, variant=variant, overrides=overrides)
+        model = create(valve, variant=variant, overrides={
+            k: ModelParameter(k, v, origin=f"ROS parameter {PHYSICS}.{k}") for k, v in overrides.items()})
+        self._updater = ParameterUpdater(valve, variant, overrides, self._variants)
         self.model = model
         self.runtime = ValveRuntime(
             model,
@@ -346,58 +340,25 @@ class ValveNode(Node):
 
     # -- parameters --------------------------------------------------------------------
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        physics: dict[str, Any] = {}
-        variant = self._variant
-        rate = publish = timeout = None
-        for p in params:
-            if p.name.startswith(PHYSICS + "."):
-                pname = p.name[len(PHYSICS) + 1:]
-                if pname not in self._overrides:
-                    return SetParametersResult(successful=False, reason=f"unknown parameter {p.name}")
-                try:
-                    if isinstance(p.value, (list, tuple)) or hasattr(p.value, "tolist"):
-                        physics[pname] = [check_numeric(p.name, float(v)) for v in p.value]
-                    else:
-                        physics[pname] = check_numeric(p.name, p.value)
-                except ParameterError as exc:
-                    return SetParametersResult(successful=False, reason=str(exc))
-            elif p.name == "model":
-                if p.value not in self._variants:
-                    return SetParametersResult(
-                        successful=False, reason=f"model must be one of {sorted(self._variants)}, got {p.value!r}")
-                variant = p.value
-            elif p.name in _CAN_PARAMETERS:
-                return SetParametersResult(successful=False, reason=f"{p.name} is set at start only")
-            elif p.name in _NODE_PARAMETERS:
-                if not (isinstance(p.value, float) and math.isfinite(p.value)):
-                    return SetParametersResult(successful=False, reason=f"{p.name} must be a finite number")
-                if p.name == "rate_hz":
-                    rate = p.value
-                elif p.name == "publish_rate_hz":
-                    publish = p.value
-                elif p.name == "internal_publish_rate_hz":
-                    self._internal_period = _period(p.value)
-                elif p.name in ("realtime_priority", "max_catch_up_s"):
-                    return SetParametersResult(successful=False, reason=f"{p.name} is set at start only")
-                else:
-                    timeout = p.value
-        if physics or variant != self._variant:
-            merged = dict(self._overrides)
-            merged.update(physics)
-            try:
-                model = create(self.valve, variant=variant, overrides=merged)
-            except (ParameterError, ValueError) as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
-            self._overrides = merged
-            self._variant = variant
-            self.model = model
-            self.runtime.stage_model(model)
+        """Check the whole update (:class:`ParameterUpdater`), then apply it; refused: nothing applied."""
+        try:
+            plan = self._updater.plan([(p.name, p.value) for p in params])
+        except (ParameterError, ValueError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._updater.commit(plan)
+        self._overrides, self._variant = plan.overrides, plan.variant
+        if plan.model is not None:
+            self.model = plan.model
+            self.runtime.stage_model(plan.model)
+        rate = plan.settings.get("rate_hz")
         if rate is not None:
             self.runtime.stage_rate(rate)
-        if publish is not None:
-            self.runtime.publish_rate_hz = min(publish, rate or self.runtime.rate_hz)
-        if timeout is not None:
-            self.runtime.input_timeout_s = timeout
+        if "publish_rate_hz" in plan.settings:
+            self.runtime.publish_rate_hz = min(plan.settings["publish_rate_hz"], rate or self.runtime.rate_hz)
+        if "internal_publish_rate_hz" in plan.settings:
+            self._internal_period = _period(plan.settings["internal_publish_rate_hz"])
+        if "input_timeout_s" in plan.settings:
+            self.runtime.input_timeout_s = plan.settings["input_timeout_s"]
         return SetParametersResult(successful=True, reason="")
 
     def destroy_node(self) -> None:
