@@ -235,3 +235,33 @@ def test_up_check_exits_2_naming_the_rig_file_line(tmp_path, capsys):
     assert rc == 2
     assert f"{rig}:5: valves[0]: rate_hz = -10 is outside [1, 100000]" in one_error_line(err)
     assert load_rig(Path(__file__).resolve().parent.parent / "config" / "rig_default.yaml").valves
+
+
+def test_every_gap_fit_bound_lies_inside_the_plausible_ranges():
+    """The gap diagnosis fits effect parameters within their bounds: no corner may be refused mid-fit."""
+    import itertools
+
+    from valve_emulators.gap.effects import CATALOGUE
+    from valve_emulators.models import VALVES
+
+    checked = 0
+    for effect in CATALOGUE:
+        if not hasattr(effect, "overrides"):
+            continue
+        for valve in VALVES:
+            model = create(valve)
+            names = [p.name for p in effect.parameters]
+            try:
+                effect.overrides(model, {p.name: p.lower for p in effect.parameters})
+            except (KeyError, TypeError, ValueError):
+                continue  # the effect is not one of this valve's
+            for corner in itertools.product(*[(p.lower, p.upper) for p in effect.parameters]):
+                try:
+                    effect.augment_model(model, dict(zip(names, corner)))
+                except ParameterError:
+                    raise
+                except ValueError as exc:
+                    assert "no model variant reads" in str(exc)
+                    break
+                checked += 1
+    assert checked >= 20
