@@ -323,7 +323,10 @@ def check_setting(name: str, value: Any, origin: str = "") -> float:
     spec = NODE_SETTINGS.get(name)
     if spec is None:
         raise ParameterError(f"{at}unknown node setting {name!r}; valid: {', '.join(NODE_SETTINGS)}")
-    v = check_numeric(name, value, origin)
+    try:
+        v = check_numeric(name, value, origin)
+    except ParameterError as exc:
+        raise ParameterError(f"{exc}; valid: a number in [{spec.lower:g}, {spec.upper:g}]") from None
     if not spec.lower <= v <= spec.upper:
         raise ParameterError(f"{at}{name} = {v:g} is outside [{spec.lower:g}, {spec.upper:g}] ({spec.description})")
     if spec.integer and v != int(v):
