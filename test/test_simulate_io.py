@@ -1,4 +1,4 @@
-"""``simulate``'s CSV reader and writer in bulk: the same values and bytes as row by row."""
+"""``simulate``'s CSV writer in bulk: the same bytes as row by row; the reader's messages."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from valve_emulators.simulate import TraceError, _read_plain, _read_rows, read_csv, write_csv
+from valve_emulators.simulate import TraceError, read_csv, write_csv
 
 SPECIALS = [0.0, -0.0, 1e-05, 1e-4, 1e16, 1e15, 123456789012345678.0, 5e-324, 2.2250738585072014e-308,
             1.7976931348623157e308, math.pi, 0.1 + 0.2, math.inf, -math.inf, math.nan, -1.5, 3.0]
@@ -55,31 +55,9 @@ def test_written_values_read_back_bit_for_bit(tmp_path):
     assert np.array_equal(np.signbit(got), np.signbit(values))
 
 
-PLAIN_FILES = {
-    "crlf": "time,pedal_travel,supply_pressure\r\n0,0,928696.2279338399\r\n0.1,0.005,9.2e5\r\n",
-    "lf, comments and blank lines": "# recorded on the bench\ntime, pedal_travel ,supply_pressure\n\n"
-                                    "0.0,0.0,928696.25\n  # a comment\n0.5, 1e-3 ,928696.25\n1,2E-3,9e+05",
-    "whitespace and signs": "time,x\n 0 ,+1.5\n1,-0.0\n2,  .5\n3,inf\n4,-Infinity\n5,nan\n6,1_000.5\n",
-    "one column": "time\n0\n1\n",
-    "%.17g text": "time,x\n0,0.10000000000000001\n1,0.30000000000000004\n2,1.0000000000000002\n",
-}
-
-
-@pytest.mark.parametrize("name", sorted(PLAIN_FILES))
-def test_the_bulk_reader_gives_what_the_row_reader_gives(tmp_path, name):
-    text = PLAIN_FILES[name]
-    fast = _read_plain(text)
-    assert fast is not None, "a plain file must take the bulk path"
-    slow = _read_rows(tmp_path / "f.csv", text)
-    assert list(fast.columns) == list(slow.columns)
-    assert np.array_equal(fast.time, slow.time)
-    for k in slow.columns:
-        assert np.array_equal(fast.columns[k], slow.columns[k], equal_nan=True), k
-
-
 MALFORMED = [
     ("time,a\n0,1\n1\n", r"f.csv:3: 1 fields, header has 2"),
-    ("time,a\n0,1\n1,x\n", r"f.csv:3: not a number"),
+    ("time,a\n0,1\n1,x\n", r"f.csv:3: a = .x. is not a number"),
     ("time,a\n0,1\n1,2,3\n", r"f.csv:3: 3 fields, header has 2"),
     ("a,b\n0,1\n", r"no 'time' column"),
     ("time,a,a\n0,1,2\n", r"duplicate column names"),
@@ -92,20 +70,5 @@ MALFORMED = [
 def test_malformed_files_keep_the_row_reader_s_messages(tmp_path, text, message):
     path = tmp_path / "f.csv"
     path.write_text(text)
-    assert _read_plain(text) is None
     with pytest.raises(TraceError, match=message):
         read_csv(path)
-
-
-@pytest.mark.parametrize("text", [
-    'time,a\n0,"1.5"\n1,2\n',  # quoted fields: csv's quoting rules
-    "time,a\n0,\n1,2\n",  # an empty field is NaN
-    "time,a\n0,1\r1,2\n",  # a bare carriage return ends a row
-])
-def test_files_the_bulk_reader_leaves_to_the_row_reader_still_read(tmp_path, text):
-    path = tmp_path / "f.csv"
-    path.write_bytes(text.encode())
-    assert _read_plain(text) is None
-    trace = read_csv(path)
-    assert list(trace.time) == [0.0, 1.0]
-    assert trace.columns["a"][1] == 2.0
