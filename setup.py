@@ -27,6 +27,7 @@ INSTALL_REQUIRES = [
     "matplotlib>=3.7",
     "python-can>=4.2",
     "cantools>=39",
+    "crccheck>=1.3",
 ]
 
 EXTRAS_REQUIRE = {

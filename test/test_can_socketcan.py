@@ -341,7 +341,8 @@ def test_cansend_candump_and_canplayer_as_an_independent_client(patient_brake_ri
 
         t_play = time.monotonic()
         player = subprocess.Popen(["canplayer", "-I", str(log)])
-        while not settled() and player.poll() is None:
+        # settled, and enough frames for the CRC and counter checks below (a fast chain settles in < 1 s)
+        while (not settled() or len(frames) < 100) and player.poll() is None:
             time.sleep(0.05)
         ok, t_settled, playing = settled(), time.monotonic() - t_play, player.poll() is None
         player.terminate()

@@ -24,7 +24,7 @@ ROSDEP_KEYS = {
     "diagnostic_msgs": "diagnostic_msgs", "std_srvs": "std_srvs", "launch": "launch", "launch_ros": "launch_ros",
     "numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml", "numba": "python3-numba",
     "matplotlib": "python3-matplotlib", "can": "python3-can", "cantools": "python3-cantools",
-    "rosbags": "python3-rosbags-pip",
+    "rosbags": "python3-rosbags-pip", "crccheck": "python3-crccheck-pip",
 }
 #: the plugin's own runtime: pytest is the test runner that loads it
 TEST_ONLY = {"pytest"}
