@@ -139,8 +139,14 @@ def _values(status: Any, keys: tuple[str, ...]) -> dict[str, float]:
 
 
 def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
-             log_dir: Path = Path("rig_logs/soak"), quiet: bool = False) -> tuple[list[NodeSamples], str]:
-    """Run the soak; returns the samples of every node and where it ran."""
+             log_dir: Path = Path("rig_logs/soak"), quiet: bool = False,
+             floors: list[Any] | None = None) -> tuple[list[NodeSamples], str]:
+    """Run the soak; returns the samples of every node and where it ran.
+
+    ``floors``, a list, gets one :class:`~valve_emulators.stepper.floor.Floor`
+    per tick rate of the rig, run in this process over the measured span at
+    the valves' scheduling: the machine's own share of late ticks beside theirs.
+    """
     from .demo import SCRIPTS
     from .models import create
     from .rig.session import RigSession
@@ -176,6 +182,11 @@ def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
             if all(s.name in snap and any(k.startswith(s.name + ": CAN instance") for k in snap) for s in samples):
                 break
             time.sleep(0.2)
+        if floors is not None:
+            from .stepper.floor import Floor
+
+            priority = max((int(float(v.settings.get("realtime_priority", 0) or 0)) for v in rig.valves), default=0)
+            floors += [Floor(hz, priority).start() for hz in sorted({s.nominal_hz for s in samples})]
         t0 = time.monotonic()
         can0 = {s.namespace: (ecu.stats[s.namespace].status_frames, dict(ecu.stats[s.namespace].status_errors),
                               ecu.stats[s.namespace].commands_sent) for s in samples}
@@ -199,6 +210,8 @@ def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
                 break
             time.sleep(min(0.2, max(0.0, min(next_sample, end) - time.monotonic())))
         _sample(session, samples, time.monotonic() - t0, first=False)
+        for f in floors or ():
+            f.stop()
         for s in samples:
             frames0, errors0, _ = can0[s.namespace]
             st = ecu.stats[s.namespace]
@@ -226,6 +239,8 @@ def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
             print()
         return samples, session.description
     finally:
+        for f in floors or ():
+            f.stop()
         session.stop()
 
 
@@ -285,7 +300,7 @@ def goals_met(s: NodeSamples) -> list[str]:
     return missed
 
 
-def format_report(samples: list[NodeSamples], minutes: float, where: str) -> str:
+def format_report(samples: list[NodeSamples], minutes: float, where: str, floors: list[Any] = ()) -> str:
     lines = [f"soak: {len(samples)} valve nodes, {minutes:g} min; {where}", "",
              "| node | Hz | ticks > 1 tick behind (goal <= 0.1 %) | worst lag ms | late ticks caught up | time jumps "
              "| watchdog trips / command timeouts | late input events | solver resets |", "|" + "---|" * 9]
@@ -297,6 +312,10 @@ def format_report(samples: list[NodeSamples], minutes: float, where: str) -> str
             f"| {s.delta('late_ticks'):.0f} | {s.delta('time_jumps'):.0f} | {s.delta('watchdog_trips'):.0f} / "
             f"{s.delta('command_timeouts'):.0f} | {s.delta('late_input_events'):.0f} "
             f"| {s.delta('solver_resets'):.0f} |")
+    for f in floors:
+        lines.append(f"| floor: the same deadlines, no model ({f.scheduling}, this process) | {f.rate_hz:g} "
+                     f"| {f.beyond_one_tick():.3%} ({f.hist[64:].sum()} of {f.ticks}) "
+                     f"| {f.worst_ticks() / f.rate_hz * 1e3:.2f} | - | - | - | - | - |")
     lines += ["", "| node | commands sent (all) | received | lost | dropped | status frames | DBC cycle asks | lost "
               "(counter jumps) | with Fault or Stale | RSS start / end MB | RSS slope kB/min | process CPU % |",
               "|" + "---|" * 12]
@@ -322,11 +341,15 @@ def format_report(samples: list[NodeSamples], minutes: float, where: str) -> str
 def sweep(valves: tuple[str, ...] = DEFAULT_VALVES, copies: tuple[int, ...] = (1, 2), seconds: float = 60.0,
           log_dir: Path = Path("rig_logs/sweep"), realtime_priority: int = 50) -> str:
     """How many copies of ``valves`` this machine holds at the soak's goals."""
-    lines = ["| valves | worst share of ticks > 1 tick behind | worst lag ms | time jumps | trips | lost frames | "
-             "status frames / DBC cycle (worst) | goals |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| valves | worst share of ticks > 1 tick behind | floor (no model, same deadlines) | worst lag ms "
+             "| time jumps | trips | lost frames | status frames / DBC cycle (worst) | goals |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for n in copies:
         rig = soak_rig(valves, realtime_priority, copies=n)
-        res, where = run_soak(rig, minutes=seconds / 60.0, sample_s=5.0, log_dir=log_dir / f"x{n}", quiet=True)
+        floors: list[Any] = []
+        res, where = run_soak(rig, minutes=seconds / 60.0, sample_s=5.0, log_dir=log_dir / f"x{n}", quiet=True,
+                              floors=floors)
+        floor = max((f.beyond_one_tick() for f in floors), default=float("nan"))
         share = max(s.delta("ticks_beyond_one_tick_lag") / max(s.delta("ticks"), 1) for s in res)
         worst_lag = max(s.worst_lag_s for s in res)
         jumps = sum(s.delta("time_jumps") for s in res)
@@ -335,8 +358,8 @@ def sweep(valves: tuple[str, ...] = DEFAULT_VALVES, copies: tuple[int, ...] = (1
         ratio = min(s.status_frames * s.status_cycle_s / (s.cpu[-1][0] - s.cpu[0][0]) for s in res
                     if len(s.cpu) > 1)
         ok = "met" if not any(goals_met(s) for s in res) else "missed"
-        lines.append(f"| {len(res)} | {share:.3%} | {worst_lag * 1e3:.2f} | {jumps:.0f} | {trips:.0f} | {lost:.0f} "
-                     f"| {ratio:.1%} | {ok} |")
+        lines.append(f"| {len(res)} | {share:.3%} | {floor:.3%} | {worst_lag * 1e3:.2f} | {jumps:.0f} | {trips:.0f} "
+                     f"| {lost:.0f} | {ratio:.1%} | {ok} |")
         print(lines[-1], flush=True)
     return f"sweep ({where}):\n" + "\n".join(lines)
 
@@ -363,8 +386,9 @@ def main(argv: list[str]) -> int:
                     realtime_priority=args.realtime_priority))
         return 0
     rig = load_rig(args.rig) if args.rig else soak_rig(valves, args.realtime_priority)
-    samples, where = run_soak(rig, minutes=args.minutes, sample_s=args.sample)
-    report = format_report(samples, args.minutes, where)
+    floors: list[Any] = []
+    samples, where = run_soak(rig, minutes=args.minutes, sample_s=args.sample, floors=floors)
+    report = format_report(samples, args.minutes, where, floors)
     print(report)
     return 0 if "all met" in report else 1
 
