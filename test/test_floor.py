@@ -13,6 +13,8 @@ from valve_emulators.stepper.floor import BINS_PER_TICK, Floor, deadline_loop
 def test_the_deadline_loop_counts_missed_deadlines_as_late_ticks_and_catches_up():
     """An origin 10 ticks in the past: those ticks are run at once, each recorded a tick or more late."""
     period = 1_000_000
+    deadline_loop(0, period, np.ones(1, dtype=np.int64), np.zeros(4096, dtype=np.int64),
+                  np.zeros(2, dtype=np.int64))  # compiled (or loaded) before the clock starts
     hist = np.zeros(4096, dtype=np.int64)
     stop = np.zeros(1, dtype=np.int64)
     origin = time.monotonic_ns() - 11 * period
