@@ -201,7 +201,7 @@ def test_the_recorder_stops_cleanly_when_its_disk_fills_and_keeps_a_valid_bag(tm
         pubs = [probe.publisher(Float64, f"signal_{i}") for i in range(8)]
         rec = Recorder(disk / "bag", topics=["/disk/"], reserve_bytes=2 << 20)
         rec.start()
-        assert probe.wait_for(lambda: len(rec._subscribed) == 8, 20.0)
+        assert probe.wait_for(lambda: len([t for t in rec._subscribed if t.startswith("/disk/")]) == 8, 20.0)
         t0 = time.monotonic()
         while not rec.stopped and time.monotonic() - t0 < 120:
             for p in pubs:
