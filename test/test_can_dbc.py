@@ -60,8 +60,19 @@ def test_units_are_si_and_pressures_absolute(config):
     for inst in config.instances:
         for spec in inst.command.signals + [s for st in inst.statuses for s in st.signals]:
             assert spec.unit in si, f"{spec.name}: unit {spec.unit!r}"
-            if spec.pressure:
-                assert spec.minimum >= 0.0, f"{spec.name}: absolute pressure cannot be negative"
+            if spec.unit == "Pa" and not spec.difference:
+                assert spec.pressure and spec.minimum >= 0.0, f"{spec.name}: absolute pressure cannot be negative"
+
+
+def test_a_pressure_range_below_zero_is_a_signed_difference():
+    """A Pa signal that can be negative is no absolute pressure: Float64 on ROS, like the model's differences."""
+    from valve_emulators.can.dbc import SignalSpec
+
+    absolute = SignalSpec("SupplyPressure", "supply_pressure", "Pa", 0.0, 1e6, 25.0, 0.0, 0, 40000)
+    signed = SignalSpec("ControlPressureDifference", "control_pressure_difference", "Pa", -1e6, 1e6, 50.0, 0.0,
+                        -20000, 20000)
+    assert absolute.pressure and not absolute.difference
+    assert signed.difference and not signed.pressure
 
 
 @pytest.mark.parametrize("valve", sorted(VALVES))
@@ -75,6 +86,7 @@ def test_frames_agree_with_the_registered_model(config, valve):
     for spec in inst.command.signals:
         sig = inputs[spec.topic]
         assert spec.unit == sig.unit
+        assert spec.difference == sig.difference, f"{spec.name}: the bridge and the node would use two message types"
         # never forward what the node would reject
         assert sig.minimum <= spec.minimum and spec.maximum <= sig.maximum, (
             f"{spec.name} [{spec.minimum}, {spec.maximum}] not inside the model's [{sig.minimum}, {sig.maximum}]")
@@ -86,6 +98,8 @@ def test_frames_agree_with_the_registered_model(config, valve):
         for spec in st.signals:
             assert spec.topic in outputs, f"{spec.name} is not an output of {valve}"
             assert spec.unit == outputs[spec.topic].unit
+            assert spec.difference == outputs[spec.topic].difference, (
+                f"{spec.name}: the bridge and the node would use two message types")
             # the node publishes only these at publish_rate_hz (the rest at internal_publish_rate_hz)
             assert spec.topic in primary, f"{spec.name} is an internal output of {valve}"
     assert dict(cls.fail_safe) == inst.fail_safe

@@ -345,10 +345,10 @@ def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir:
         recs.append(_Recorder(s, model.input_names(), model.output_names()))
         pubs[s.valve] = {}
         for sig in model.inputs:
-            mt = message_type(sig.unit)
+            mt = message_type(sig)
             pubs[s.valve][sig.name] = (node.create_publisher(mt, sig.name, 10), mt)
         for sig in model.outputs:
-            mt = message_type(sig.unit)
+            mt = message_type(sig)
 
             def cb(msg: object, valve: str = s.valve, name: str = sig.name, mt: type = mt) -> None:
                 latest[valve][name] = msg.fluid_pressure if mt is FluidPressure else msg.data
@@ -388,7 +388,7 @@ def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir:
                     pub, mt = pubs[s.valve][name]
                     pub.publish(scalar_message(mt, value))
                 rec.add(t, cmds, latest[s.valve])
-                parts.append(_show(s, {**cmds, **latest[s.valve]}) + f"  {rates.get(s.valve, '?')} Hz")
+                parts.append(_show(s, {**cmds, **latest[s.valve]}) + f"  {rates.get('/' + s.valve, '?')} Hz")
             if live.due(t):
                 live.show(t, duration, parts)
             end = t0 + t + tick

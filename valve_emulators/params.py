@@ -99,6 +99,65 @@ NODE_SETTINGS: dict[str, NodeSetting] = {
 TEXT_SETTINGS = ("model", "can_interface", "can_channel", "can_mapping", "can_instance")
 
 
+@dataclass(frozen=True)
+class BridgeSetting:
+    """A ``can_bridge_node`` parameter: its default (whose type is the parameter's), meaning and range.
+
+    Every one is read at start: the node declares them typed and read-only
+    from :data:`BRIDGE_SETTINGS`, and a rig file's ``can_bridge:`` keys are
+    checked against the same table (:func:`check_bridge_setting`).
+    """
+
+    default: Any
+    description: str
+    lower: float | None = None
+    upper: float | None = None
+
+
+BRIDGE_SETTINGS: dict[str, BridgeSetting] = {
+    "interface": BridgeSetting("socketcan", "python-can interface (socketcan, virtual, pcan, kvaser, ...; auto: "
+                               "socketcan if the channel exists, else virtual)"),
+    "channel": BridgeSetting("vcan0", "python-can channel (vcan0, can0, PCAN_USBBUS1, ...)"),
+    "mapping_file": BridgeSetting("", "valve instances -> frames (default: config/can_bridge.yaml)"),
+    "dbc_file": BridgeSetting("", "DBC file (default: the mapping file's dbc:)"),
+    "namespaces": BridgeSetting([""], "only these instances (default: every instance of the mapping)"),
+    "fd": BridgeSetting(False, "open the bus CAN FD capable"),
+    "bitrate": BridgeSetting(0, "bit rate for interfaces that set it (0: leave as configured)", 0, 10_000_000),
+    "diagnostics_period_s": BridgeSetting(1.0, "period of /diagnostics (s)", 0.01, 3600.0),
+    "backoff_max_s": BridgeSetting(5.0, "longest wait between reconnect attempts (s)", 0.01, 3600.0),
+    "niceness": BridgeSetting(0, "added to this process's nice value: > 0 lets a flooded bridge slow down itself "
+                              "rather than the valve nodes on a busy CPU", -20, 19),
+    "topics": BridgeSetting("vector", "vector: /<ns>/commands and /<ns>/outputs (sensor_msgs/JointState, this "
+                            "package's valve nodes); scalar: one topic per signal"),
+}
+#: the values ``topics`` may take
+BRIDGE_TOPICS = ("vector", "scalar")
+
+
+def check_bridge_setting(name: str, value: Any, origin: str = "") -> Any:
+    """``value`` as the type of the bridge parameter ``name`` (an integral number for an integer one), or
+    ParameterError: unknown name, wrong type, outside the range."""
+    at = f"{origin}: " if origin else ""
+    spec = BRIDGE_SETTINGS.get(name)
+    if spec is None:
+        raise ParameterError(f"{at}unknown can_bridge_node parameter {name!r}; valid: {', '.join(BRIDGE_SETTINGS)}")
+    kind = type(spec.default)
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind is float and number:
+        value = float(value)
+    elif kind is int and number and float(value).is_integer():
+        value = int(value)
+    elif kind is list and isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+        value = list(value)
+    elif kind is list or not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+        raise ParameterError(f"{at}{name} must be {kind.__name__}, got {value!r}")
+    if spec.lower is not None and spec.upper is not None and not spec.lower <= value <= spec.upper:
+        raise ParameterError(f"{at}{name} = {value!r} is outside [{spec.lower:g}, {spec.upper:g}]")
+    if name == "topics" and value not in BRIDGE_TOPICS:
+        raise ParameterError(f"{at}topics must be one of {', '.join(BRIDGE_TOPICS)}, got {value!r}")
+    return value
+
+
 # -- YAML: one reader for every file and --set value ----------------------------------
 _INT = "tag:yaml.org,2002:int"
 _FLOAT = "tag:yaml.org,2002:float"

@@ -5,7 +5,8 @@ ECU) in ``config/valve_emulators.dbc``. A signal is a topic of the valve
 node: its DBC name is the CamelCase form of the topic name
 (``pedal_travel`` <-> ``PedalTravel``, ``solenoid_1`` <-> ``Solenoid1``),
 its unit the topic's SI unit (``Pa`` topics are ``sensor_msgs/FluidPressure``,
-absolute), its ``[minimum|maximum]`` the valid range (commands outside it
+absolute; a ``Pa`` signal whose range goes below zero is a signed difference,
+``std_msgs/Float64``), its ``[minimum|maximum]`` the valid range (commands outside it
 are dropped; status values saturate at it). Signals that are not topics:
 the E2E signals (``Counter``, ``Crc``, see :mod:`.e2e`) and the status
 flags :data:`FLAG_SIGNALS`.
@@ -48,7 +49,7 @@ def snake(signal: str) -> str:
 
 
 def is_pressure(unit: str | None) -> bool:
-    """Pressure topics are sensor_msgs/FluidPressure (the valve node's rule)."""
+    """A pressure unit; absolute pressures in it are sensor_msgs/FluidPressure (the valve node's rule)."""
     return unit == "Pa"
 
 
@@ -86,8 +87,14 @@ class SignalSpec:
     raw_max: int
 
     @property
+    def difference(self) -> bool:
+        """A pressure whose range goes below zero: a signed difference (no absolute pressure is negative)."""
+        return is_pressure(self.unit) and self.minimum < 0.0
+
+    @property
     def pressure(self) -> bool:
-        return is_pressure(self.unit)
+        """An absolute pressure (its topic is ``sensor_msgs/FluidPressure``)."""
+        return is_pressure(self.unit) and not self.difference
 
     def clip(self, value: float) -> float:
         return min(max(value, self.minimum), self.maximum)

@@ -27,7 +27,13 @@ from ..params import Parameter, ParameterError, ParameterFile, check_numeric, co
 
 @dataclass(frozen=True)
 class Signal:
-    """A named input or output (topic name, SI unit)."""
+    """A named input or output (topic name, SI unit).
+
+    ``difference``: the signal is a signed difference of two quantities
+    (``p2 - p1``), not an absolute level; a pressure difference goes out as
+    ``std_msgs/Float64``, never as ``sensor_msgs/FluidPressure`` (which holds
+    an absolute pressure), see :func:`valve_emulators.nodes.messages.message_type`.
+    """
 
     name: str
     unit: str
@@ -35,6 +41,7 @@ class Signal:
     default: float = 0.0
     minimum: float = -np.inf  # inputs outside [minimum, maximum] are rejected
     maximum: float = np.inf
+    difference: bool = False
 
 
 @dataclass(frozen=True)

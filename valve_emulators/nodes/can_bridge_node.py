@@ -21,7 +21,11 @@ all), ``fd`` (open the bus CAN FD capable), ``bitrate`` (0: leave the
 interface's), ``diagnostics_period_s`` (1.0), ``backoff_max_s`` (5.0),
 ``niceness`` (0; e.g. 10 runs the bridge below the valve nodes, so that on
 a saturated CPU a flooding ECU costs the bridge frames -- dropped and
-counted -- rather than the valves their tick rate).
+counted -- rather than the valves their tick rate). All are typed and
+read-only: they are read at start, so a later ``set_parameters`` fails with
+that reason rather than succeeding and doing nothing. ``use_sim_time`` is
+refused (wall clock, as the valve nodes). Topic QoS as the valve node's
+(:mod:`.messages`), with ``qos_overrides``.
 
     can_bridge_node --ros-args -p channel:=can0
     can_bridge_node --ros-args -p interface:=pcan -p channel:=PCAN_USBBUS1 -p bitrate:=500000
@@ -39,7 +43,8 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, KeyValue
 from diagnostic_msgs.msg import DiagnosticStatus as DiagnosticStatusMsg
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -50,11 +55,28 @@ from ..can.bridge import CanBridge
 from ..can.ecu import choose_bus
 from ..can.mapping import InstanceConfig, MappingError
 from ..can.mapping import load as load_mapping
+from ..params import BRIDGE_SETTINGS, BridgeSetting, ParameterError, check_bridge_setting
 from ..rig.status import NODE_DOWN_TOPIC
 from ..rig.supervisor import die_with_supervisor
-from .messages import message_type, scalar_message
+from .messages import QOS_OVERRIDES, input_qos, message_type, output_qos, scalar_message
+from .updates import refuse_sim_time
 
 _LEVELS = {0: DiagnosticStatusMsg.OK, 1: DiagnosticStatusMsg.WARN, 2: DiagnosticStatusMsg.ERROR}
+_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
+          list: ParameterType.PARAMETER_STRING_ARRAY}
+
+
+def _start_only(spec: BridgeSetting) -> ParameterDescriptor:
+    """A typed, read-only descriptor (every bridge parameter is read at start), with the setting's range."""
+    desc = ParameterDescriptor(type=_TYPES[type(spec.default)], description=spec.description + " (set at start only)",
+                               read_only=True)
+    if spec.lower is not None and spec.upper is not None:
+        if isinstance(spec.default, int):
+            desc.integer_range = [IntegerRange(from_value=int(spec.lower), to_value=int(spec.upper), step=0)]
+        else:
+            desc.floating_point_range = [FloatingPointRange(from_value=spec.lower, to_value=spec.upper, step=0.0)]
+    return desc
 
 
 class CanBridgeNode(Node):
@@ -62,68 +84,57 @@ class CanBridgeNode(Node):
 
     def __init__(self, *, node_name: str = "can_bridge", **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
+        refuse_sim_time(self.get_parameter("use_sim_time").value, "parameter use_sim_time")
 
-        def param(name: str, default: Any, description: str) -> Any:
-            return self.declare_parameter(name, default, ParameterDescriptor(description=description)).value
-
-        interface = param("interface", "socketcan",
-                          "python-can interface (socketcan, virtual, pcan, kvaser, ...; auto: socketcan if the "
-                          "channel exists, else virtual)")
-        channel = param("channel", "vcan0", "python-can channel (vcan0, can0, PCAN_USBBUS1, ...)")
-        mapping_file = param("mapping_file", "", "valve instances -> frames (default: config/can_bridge.yaml)")
-        dbc_file = param("dbc_file", "", "DBC file (default: the mapping file's dbc:)")
-        namespaces = param("namespaces", [""], "only these instances (default: every instance of the mapping)")
-        fd = param("fd", False, "open the bus CAN FD capable")
-        bitrate = param("bitrate", 0, "bit rate for interfaces that set it (0: leave as configured)")
-        period = param("diagnostics_period_s", 1.0, "period of /diagnostics (s)")
-        backoff_max = param("backoff_max_s", 5.0, "longest wait between reconnect attempts (s)")
-        niceness = param("niceness", 0, "added to this process's nice value: > 0 lets a flooded bridge slow "
-                         "down itself rather than the valve nodes on a busy CPU")
-        topics = param("topics", "vector", "vector: /<ns>/commands and /<ns>/outputs (sensor_msgs/JointState, "
-                       "this package's valve nodes); scalar: one topic per signal")
-        if topics not in ("vector", "scalar"):
-            raise MappingError(f"topics must be vector or scalar, got {topics!r}")
+        p = {name: check_bridge_setting(name, self.declare_parameter(name, spec.default, _start_only(spec)).value,
+                                        f"parameter {name}")
+             for name, spec in BRIDGE_SETTINGS.items()}
+        interface, channel, topics, niceness = p["interface"], p["channel"], p["topics"], p["niceness"]
         self.topics = topics
         if niceness:
-            os.nice(int(niceness))
+            os.nice(niceness)
         if interface == "auto":
             interface, chosen, why = choose_bus(channel)
             channel = channel if interface == "socketcan" else chosen
             self.get_logger().info(f"interface auto: {why}")
-        config = load_mapping(mapping_file or None, dbc_path=dbc_file or None)
-        config = config.select([ns for ns in namespaces if ns])
+        config = load_mapping(p["mapping_file"] or None, dbc_path=p["dbc_file"] or None)
+        config = config.select([ns for ns in p["namespaces"] if ns])
         self.config = config
         self._pubs: dict[tuple[str, str], tuple[Any, type]] = {}
         self._vector_pubs: dict[str, Any] = {}
         for inst in config.instances:
             if topics == "vector":
-                self._vector_pubs[inst.namespace] = self.create_publisher(JointState, inst.topic("commands"), 10)
+                self._vector_pubs[inst.namespace] = self.create_publisher(
+                    JointState, inst.topic("commands"), output_qos(), qos_overriding_options=QOS_OVERRIDES)
                 continue
             for spec in inst.command.signals:
-                msg_type = message_type(spec.unit)
+                msg_type = message_type(spec)
                 self._pubs[(inst.namespace, spec.topic)] = (
-                    self.create_publisher(msg_type, inst.topic(spec.topic), 10), msg_type)
+                    self.create_publisher(msg_type, inst.topic(spec.topic), output_qos(),
+                                          qos_overriding_options=QOS_OVERRIDES), msg_type)
         bus_kwargs: dict[str, Any] = {}
-        if fd:
+        if p["fd"]:
             bus_kwargs["fd"] = True
-        if bitrate:
-            bus_kwargs["bitrate"] = int(bitrate)
+        if p["bitrate"]:
+            bus_kwargs["bitrate"] = p["bitrate"]
         self._ros_minus_monotonic = self.get_clock().now().nanoseconds * 1e-9 - time.monotonic()
         self.bridge = CanBridge(config, self, interface=interface, channel=channel, bus_kwargs=bus_kwargs,
-                                backoff_max_s=float(backoff_max))
+                                backoff_max_s=p["backoff_max_s"])
         for inst in config.instances:
             if topics == "vector":
-                self.create_subscription(JointState, inst.topic("outputs"), self._outputs_callback(inst), 10)
+                self.create_subscription(JointState, inst.topic("outputs"), self._outputs_callback(inst), input_qos(),
+                                         qos_overriding_options=QOS_OVERRIDES)
                 continue
             for st in inst.statuses:
                 for spec in st.signals:
-                    msg_type = message_type(spec.unit)
+                    msg_type = message_type(spec)
                     self.create_subscription(msg_type, inst.topic(spec.topic),
-                                             self._status_callback(inst.namespace, spec.topic, msg_type), 10)
+                                             self._status_callback(inst.namespace, spec.topic, msg_type),
+                                             input_qos(), qos_overriding_options=QOS_OVERRIDES)
         # a rig supervisor announces a valve process it saw die: Stale at once (see CanBridge.mark_down)
         self.create_subscription(String, NODE_DOWN_TOPIC, lambda msg: self.bridge.mark_down(msg.data), 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_timer(float(period), self._publish_diagnostics)
+        self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics)
         self.bridge.start()
         self.get_logger().info(
             f"{interface} {channel}: " + "; ".join(
@@ -242,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except MappingError as exc:
+    except (MappingError, ParameterError, ParameterException) as exc:
         print(f"can_bridge_node: {exc}", file=sys.stderr)
         return 2
     except Exception:

@@ -3,8 +3,9 @@
 Subscribes ``current`` (std_msgs/Float64, A) and ``supply_pressure``,
 ``return_pressure``, ``load_pressure`` (sensor_msgs/FluidPressure, Pa
 absolute); publishes ``load_flow`` (Float64, m^3/s), ``spool_position``,
-``flapper_position`` (m), ``control_pressure_difference`` (Pa) and the internal
-signals of :class:`valve_emulators.models.servo_valve.ServoValve`.
+``flapper_position`` (m), ``control_pressure_difference`` (Float64, Pa, signed:
+a difference, not an absolute pressure) and the internal signals of
+:class:`valve_emulators.models.servo_valve.ServoValve`.
 """
 
 from __future__ import annotations

@@ -26,6 +26,14 @@ RUNTIME_SETTINGS = ("rate_hz", "publish_rate_hz", "internal_publish_rate_hz", "i
 START_ONLY = ("realtime_priority", "max_catch_up_s", "can_interface", "can_channel", "can_mapping", "can_instance")
 
 
+def refuse_sim_time(value: Any, where: str) -> None:
+    """Raise ParameterError if ``use_sim_time`` is set: the emulators run on the wall clock by design."""
+    if value:
+        raise ParameterError(f"{where}: use_sim_time is refused: the emulator is real-time hardware, its "
+                             f"model time is wall-clock time (a simulated /clock would desynchronise it from the "
+                             f"ECU); for offline runs at any speed use `valve-emulators simulate`")
+
+
 @dataclass
 class UpdatePlan:
     """A checked update: the model to stage (None: unchanged) and the node settings to apply."""
@@ -69,7 +77,9 @@ class ParameterUpdater:
                 raise ParameterError(f"{where}: {name} is set at start only")
             elif name in NODE_SETTINGS:
                 settings[name] = check_setting(name, value, where)
-            # any other name is ROS's own (use_sim_time, ...): not ours to refuse
+            elif name == "use_sim_time":
+                refuse_sim_time(value, where)
+            # any other name is ROS's own (the qos_overrides are read-only): not ours to refuse
         model = None
         overrides = self.overrides
         if physics or variant != self.variant:

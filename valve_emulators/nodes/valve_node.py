@@ -3,7 +3,8 @@
 Topics (relative, so ``__ns:=/truck/front`` namespaces a whole valve):
 
 * one subscription per model input, named after it: ``sensor_msgs/FluidPressure``
-  for pressures (absolute Pa), ``std_msgs/Float64`` otherwise (SI); and
+  for absolute pressures (Pa), ``std_msgs/Float64`` otherwise (SI; a signed
+  difference too, :func:`.messages.message_type`); and
   ``commands`` (``sensor_msgs/JointState``: ``name`` = input names,
   ``position`` = their values, ``header.stamp`` = when they were received),
   several inputs in one message;
@@ -11,10 +12,16 @@ Topics (relative, so ``__ns:=/truck/front`` namespaces a whole valve):
   with the ROS time of the wall instant the model time stands for; and
   ``outputs`` (``sensor_msgs/JointState``, the interface outputs in one
   stamped message, which PlotJuggler and Foxglove plot as they are);
-* ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``) at 1 Hz;
+* ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``) at 1 Hz, ``hardware_id``
+  the node's fully qualified name (unique per instance);
 * the service ``~/reset`` (``std_srvs/Trigger``): the valve back to rest, as
   the node starts (:meth:`ValveRuntime.reset_to_rest`), e.g. between two test
   cases; the response says from which model time.
+
+QoS (:mod:`.messages`): the publishers are reliable (best-effort subscribers
+match them too), the subscriptions best effort (a sensor driver's best-effort
+publisher connects); ``qos_overrides./<topic>.publisher.reliability`` etc.
+change either at start.
 
 With ``can_interface`` set the node is its own CAN endpoint (the HIL path):
 it opens its own python-can bus with receive filters for its command frame,
@@ -28,8 +35,10 @@ Parameters: ``rate_hz``, ``publish_rate_hz``, ``input_timeout_s``,
 ``physics.<name>`` (defaults from ``config/<valve>.yaml``, so
 ``--ros-args --params-file`` that file, or a copy, works); ``model`` selects
 a model variant where the valve has several. Updates are validated and
-rejected with a reason. All physics and timing live in
-:class:`valve_emulators.runtime.ValveRuntime`; this class only adapts it.
+rejected with a reason. ``use_sim_time`` is refused (at start: the node
+exits with the reason; later: the update fails): model time is wall time.
+All physics and timing live in :class:`valve_emulators.runtime.ValveRuntime`;
+this class only adapts it.
 """
 
 from __future__ import annotations
@@ -61,8 +70,8 @@ from ..params import NODE_SETTINGS, PHYSICS, ParameterError
 from ..params import Parameter as ModelParameter
 from ..rig.supervisor import die_with_supervisor
 from ..runtime import DEFAULT_MAX_CATCH_UP_S, ValveRuntime
-from .messages import message_type, scalar_message
-from .updates import ParameterUpdater
+from .messages import QOS_OVERRIDES, input_qos, message_type, output_qos, scalar_message
+from .updates import ParameterUpdater, refuse_sim_time
 
 _LEVELS = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus.ERROR}
 _NODE_DEFAULTS = {"internal_publish_rate_hz": 10.0, "realtime_priority": 0.0,
@@ -103,7 +112,8 @@ class _Publishers:
     def __init__(self, node: Node, topics: list[tuple[str, type]], on_change: Any) -> None:
         self._on_change = on_change
         quiet = PublisherEventCallbacks(use_default_callbacks=False)
-        self.pubs = [node.create_publisher(mt, name, 10, event_callbacks=quiet) for name, mt in topics]
+        self.pubs = [node.create_publisher(mt, name, output_qos(), event_callbacks=quiet,
+                                           qos_overriding_options=QOS_OVERRIDES) for name, mt in topics]
         self.types = [mt for _, mt in topics]
         self.live = [False] * len(self.pubs)
         self._any = None
@@ -122,6 +132,7 @@ class ValveNode(Node):
 
     def __init__(self, valve: str, *, node_name: str | None = None, **node_kwargs: Any) -> None:
         super().__init__(node_name or valve, **node_kwargs)
+        refuse_sim_time(self.get_parameter("use_sim_time").value, "parameter use_sim_time")
         self.valve = valve
         base_cls = model_class(valve)
         defaults = base_cls()  # the shipped parameter file
@@ -179,7 +190,7 @@ class ValveNode(Node):
         n_primary = model.primary_outputs if model.primary_outputs is not None else len(model.outputs)
         self._n_primary = n_primary
         self._out_names = model.output_names()
-        self._pubs = _Publishers(self, [(sig.name, message_type(sig.unit)) for sig in model.outputs]
+        self._pubs = _Publishers(self, [(sig.name, message_type(sig)) for sig in model.outputs]
                                  + [("outputs", JointState)], self._publishing_needed)
         self._vector = JointState()
         self._vector.name = self._out_names[:n_primary]
@@ -195,9 +206,11 @@ class ValveNode(Node):
         self._pub_thread = threading.Thread(target=self._publish_loop, name=f"{valve}-publish", daemon=True)
         self._pub_thread.start()
         for sig in model.inputs:
-            msg_type = message_type(sig.unit)
-            self.create_subscription(msg_type, sig.name, self._make_callback(sig.name, msg_type), 10)
-        self.create_subscription(JointState, "commands", self._on_commands, 10)
+            msg_type = message_type(sig)
+            self.create_subscription(msg_type, sig.name, self._make_callback(sig.name, msg_type), input_qos(),
+                                     qos_overriding_options=QOS_OVERRIDES)
+        self.create_subscription(JointState, "commands", self._on_commands, input_qos(),
+                                 qos_overriding_options=QOS_OVERRIDES)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -341,7 +354,7 @@ class ValveNode(Node):
                                          c.level, c.message, c.values))
         status.level = _LEVELS[level]
         status.name = f"{self.get_fully_qualified_name()}: {self.valve} emulator"
-        status.hardware_id = self.valve
+        status.hardware_id = self.get_fully_qualified_name()  # unique per instance (two brake valves: two ids)
         status.message = message
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         arr = DiagnosticArray()

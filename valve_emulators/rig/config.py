@@ -40,7 +40,17 @@ from pathlib import Path
 from typing import Any
 
 from ..models import VALVES, create, model_class
-from ..params import PHYSICS, Parameter, ParameterError, ParameterFile, check_setting, config_dir, load_yaml, read_text
+from ..params import (
+    PHYSICS,
+    Parameter,
+    ParameterError,
+    ParameterFile,
+    check_bridge_setting,
+    check_setting,
+    config_dir,
+    load_yaml,
+    read_text,
+)
 
 _NAMESPACE = re.compile(r"^(/[A-Za-z][A-Za-z0-9_]*)+$")
 _NODE_SETTINGS = ("rate_hz", "publish_rate_hz", "input_timeout_s", "realtime_priority")
@@ -105,7 +115,8 @@ class BridgeSpec:
             args += ["-p", f"mapping_file:={self.mapping}"]
         args += ["-p", f"interface:={self.interface}", "-p", f"channel:={self.channel}"]
         for key, value in self.extra.items():
-            args += ["-p", f"{key}:={_ros_value(value)}"]
+            value = check_bridge_setting(key, value)  # an integer parameter gets an integer
+            args += ["-p", f"{key}:={value}" if type(value) is int else f"{key}:={_ros_value(value)}"]
         return args
 
 
@@ -273,6 +284,11 @@ def parse_rig(doc: Any, path: Path | None = None, lines: dict[tuple[str, ...], i
         if bridge.path == "in_node" and bridge.extra:
             raise RigError(f"{where}: {key}: {sorted(bridge.extra)} are can_bridge_node parameters; "
                            f"with path: in_node the valve nodes are the CAN endpoints")
+        for k, v in bridge.extra.items():
+            try:
+                check_bridge_setting(str(k), v)
+            except ParameterError as exc:
+                raise RigError(f"{at(key, k)}: {key}: {exc}") from None
 
     sup_doc = rig.get("supervisor") or {}
     if not isinstance(sup_doc, dict):

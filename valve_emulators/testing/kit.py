@@ -341,7 +341,7 @@ class EmulatedValve:
                       probe.subscribe(JointState, self.topic("commands"), self._on_commands),
                       probe.subscribe(_diagnostic_array(), "/diagnostics", self._on_diagnostics)]
         for sig in m.inputs:
-            mt = message_type(sig.unit)
+            mt = message_type(sig)
             field_name = "fluid_pressure" if mt is FluidPressure else "data"
             self._subs.append(probe.subscribe(mt, self.topic(sig.name), self._input_callback(sig.name, field_name)))
         self._commands = probe.node.create_publisher(JointState, self.topic("commands"), 10)
