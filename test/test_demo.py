@@ -10,7 +10,7 @@ import pytest
 
 from valve_emulators.cli import main
 from valve_emulators.demo import SCRIPTS
-from valve_emulators.models import VALVES
+from valve_emulators.models import VALVES, create
 from valve_emulators.simulate import read_csv
 
 
@@ -78,3 +78,25 @@ def test_the_rig_emulates_the_offline_physics_on_a_short_run(tmp_path):
     report = next(p for p in written if p.name == "demo_check.md").read_text()
     assert "missed" not in report, report
     assert report.count("| met |") == 13, report  # 2 x 2 brake, 2 x 3 EHPV, 3 servo signals
+
+
+def test_the_figure_has_one_labelled_axis_with_a_legend_per_quantity():
+    from valve_emulators.demo import _Recorder, figure
+
+    recs = []
+    for valve in ("brake_valve", "servo_valve"):
+        model = create(valve)
+        rec = _Recorder(SCRIPTS[valve], model.input_names(), model.output_names())
+        for k in range(50):
+            t = 0.1 * k
+            rec.add(t, SCRIPTS[valve].commands(t), {n: 101325.0 + k for n in model.output_names()})
+        recs.append(rec)
+    fig = figure(recs)
+    shown = [d for rec in recs for d in rec.script.shown]
+    assert len(fig.axes) == len(shown), "no twin axes: one axis per quantity"
+    for ax, d in zip(fig.axes, shown):
+        assert ax.get_ylabel() == f"{d.label} [{d.unit}]"
+        legend = ax.get_legend()
+        assert legend is not None and d.signal in legend.get_texts()[0].get_text()
+        assert len(ax.get_lines()) == 1
+    assert fig.axes[0].get_title().startswith("brake_valve: ") and fig.axes[2].get_title().startswith("servo_valve")

@@ -27,7 +27,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -234,34 +234,50 @@ def _show(script: Script, values: dict[str, float]) -> str:
 
 
 def plot(recorders: list[_Recorder], path: Path) -> None:
+    """Write :func:`figure` of ``recorders`` to the PNG ``path``."""
+    import matplotlib.pyplot as plt
+
+    fig = figure(recorders)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure(recorders: list[_Recorder]) -> Any:
+    """One axis per quantity (each labelled with its unit, with a legend), the axes of a valve stacked on one
+    time axis, the valves one below the other (a matplotlib Figure)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(recorders), 1, figsize=(10, 3.2 * len(recorders)), squeeze=False)
-    for ax, rec in zip(axes[:, 0], recorders):
+    panels = [(rec, [d for d in rec.script.shown if d.signal in rec.outputs or d.signal in rec.inputs])
+              for rec in recorders]
+    rows = sum(max(len(shown), 1) for _, shown in panels)
+    fig, axes = plt.subplots(rows, 1, figsize=(10, 1.9 * rows + 0.6), squeeze=False)
+    row = 0
+    for k, (rec, shown) in enumerate(panels):
         t = rec.column("time")
         window = rec.script.plot_window
         sel = (t >= window[0]) & (t <= window[1]) if window else np.ones(len(t), dtype=bool)
-        t = t[sel]
-        first = True
-        for d in rec.script.shown:
-            y = d(rec.column(d.signal))[sel] if d.signal in rec.outputs or d.signal in rec.inputs else None
-            if y is None:
-                continue
-            target = ax if first else ax.twinx()
-            target.plot(t, y, color="C0" if first else "C3", label=f"{d.label} ({d.unit})")
-            target.set_ylabel(f"{d.label} [{d.unit}]")
-            first = False
+        own = axes[row:row + max(len(shown), 1), 0]
+        row += len(own)
+        for i, (ax, d) in enumerate(zip(own, shown)):
+            kind = "command" if d.signal in rec.inputs else "output"
+            ax.plot(t[sel], d(rec.column(d.signal))[sel], color=f"C{(2 * k + i) % 10}",
+                    label=f"{d.label}: {kind} {d.signal} [{d.unit}]")
+            ax.set_ylabel(f"{d.label} [{d.unit}]")
+            ax.legend(loc="upper right", fontsize=8)
+            ax.grid(True, alpha=0.3)
+            if i:
+                ax.sharex(own[0])
+            if i < len(shown) - 1:
+                ax.tick_params(labelbottom=False)  # the valve's time axis is labelled once, at its bottom
         where = f" (shown: {window[0]:g}-{window[1]:g} s)" if window else ""
         who = f"{rec.namespace} ({rec.script.valve})" if rec.namespace else rec.script.valve
-        ax.set_title(f"{who}: {rec.script.description}{where}", fontsize=9)
-        ax.set_xlabel("time [s]")
-        ax.grid(True, alpha=0.3)
+        own[0].set_title(f"{who}: {rec.script.description}{where}", fontsize=9)
+        own[-1].set_xlabel("time [s]")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 def _due(sent: dict, valve: str, name: str, value: float, t: float, keepalive: float) -> bool:
