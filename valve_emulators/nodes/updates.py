@@ -29,7 +29,7 @@ START_ONLY = ("realtime_priority", "max_catch_up_s", "can_interface", "can_chann
 def refuse_sim_time(value: Any, where: str) -> None:
     """Raise ParameterError if ``use_sim_time`` is set: the emulators run on the wall clock by design."""
     if value:
-        raise ParameterError(f"{where}: use_sim_time is refused: the emulator is real-time hardware, its "
+        raise ParameterError(f"{where}: use_sim_time is refused: the emulator runs in real time, its "
                              f"model time is wall-clock time (a simulated /clock would desynchronise it from the "
                              f"ECU); for offline runs at any speed use `valve-emulators simulate`")
 
