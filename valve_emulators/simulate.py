@@ -74,13 +74,85 @@ def _text_lines(fh: BinaryIO, path: Path) -> Iterator[str]:
                              f"{exc.start + 1})") from None
 
 
+#: files up to this size are first tried in bulk (:func:`_read_plain_csv`)
+MAX_BULK_READ_BYTES = 64 * 2**20
+_HEADER = re.compile(rb"[A-Za-z_][A-Za-z0-9_]*(?:,[A-Za-z_][A-Za-z0-9_]*)*\r?\n")
+_PLAIN_BODY = b"0123456789+-.eE,\r\n"  # every byte of a plain data row
+_BULK_BLOCK_LINES = 8192
+
+
+def _read_plain_csv(path: Path) -> Trace | None:
+    """The common file in bulk, or None for anything the row reader must judge.
+
+    Plain means: a header of identifier-like names including a unique
+    ``time``, then only rows of exactly that many decimal numbers (digits,
+    sign, point, exponent; no blanks, comments, quotes, ``nan`` or ``inf``),
+    each line within :data:`MAX_LINE_BYTES`, at most :data:`MAX_ROWS` rows.
+    Every such number matches :data:`_NUMBER` and ``float`` reads it as the
+    row reader does; any field ``float`` refuses sends the file to the row
+    reader, which gives the message. Returns the same trace as the row reader.
+    """
+    try:
+        if path.stat().st_size > MAX_BULK_READ_BYTES:
+            return None
+        data = path.read_bytes()
+    except OSError:
+        return None  # the row reader reports it
+    bom = len(codecs.BOM_UTF8) if data.startswith(codecs.BOM_UTF8) else 0
+    head = _HEADER.match(data, bom)
+    if head is None or head.end() > MAX_LINE_BYTES:
+        return None
+    header = data[bom:head.end()].rstrip(b"\r\n").decode("ascii").split(",")
+    body = data[head.end():]
+    if "time" not in header or len(set(header)) != len(header) or not body or body.translate(None, _PLAIN_BODY):
+        return None
+    if body.endswith(b"\r"):
+        return None  # a lone carriage return: the csv module's line rules apply
+    if not body.endswith(b"\n"):
+        body += b"\n"
+    raw = np.frombuffer(body, dtype=np.uint8)
+    ends = np.flatnonzero(raw == ord("\n"))
+    if len(ends) > MAX_ROWS:
+        return None
+    k = len(header)
+    table = np.empty((len(ends), k))
+    start = 0
+    for first in range(0, len(ends), _BULK_BLOCK_LINES):
+        e = ends[first:first + _BULK_BLOCK_LINES]
+        stop = int(e[-1]) + 1
+        block, b, e = body[start:stop], raw[start:stop], e - start
+        starts = np.concatenate([[0], e[:-1] + 1])
+        returns = np.flatnonzero(b == ord("\r"))
+        if (np.any(b[returns + 1] != ord("\n"))  # a lone carriage return: the csv module's line rules apply
+                or np.any(e - starts + 1 > MAX_LINE_BYTES)
+                or np.any(np.add.reduceat(b == ord(","), starts, dtype=np.intp) != k - 1)):
+            return None
+        fields = block.replace(b"\r", b"").replace(b"\n", b",").split(b",")[:-1]
+        try:
+            table[first:first + len(e)] = np.fromiter(map(float, fields), np.float64, len(fields)).reshape(-1, k)
+        except ValueError:
+            return None
+        start = stop
+    cols = {h: table[:, j].copy() for j, h in enumerate(header)}
+    time = cols.pop("time")
+    return Trace(time, cols)
+
+
 def read_csv(path: str | Path) -> Trace:
     """Read a trace; raises :class:`TraceError` for anything malformed.
 
     Numbers are plain decimal (``1e30``, ``.5``, ``nan``, ``inf``; no digit
     separators); an empty field is NaN. At most :data:`MAX_ROWS` data rows.
+    A plain file is read in bulk (:func:`_read_plain_csv`), anything else row
+    by row; both give the same trace.
     """
     path = Path(path)
+    plain = _read_plain_csv(path)
+    return plain if plain is not None else _read_rows(path)
+
+
+def _read_rows(path: Path) -> Trace:
+    """:func:`read_csv` row by row: every check, and the message of the first failing one."""
     try:
         fh = path.open("rb")
     except OSError as exc:
@@ -206,9 +278,9 @@ def check_inputs(model: ValveModel, trace: Trace, *, allow_extra: bool = False) 
         raise TraceError(f"time must be strictly increasing (row {bad + 1}: {t[bad]} after {t[bad - 1]})")
     u = np.column_stack([trace.columns[n] for n in valid])
     for j, name in enumerate(valid):
-        bad = [i for i in range(len(t)) if model.check_input(name, float(u[i, j])) is not None]
-        if bad:
-            raise TraceError(f"row {bad[0] + 2}: {model.check_input(name, float(u[bad[0], j]))}")
+        bad = model.first_refused_input(name, u[:, j])
+        if bad is not None:
+            raise TraceError(f"row {bad + 2}: {model.check_input(name, float(u[bad, j]))}")
     return u
 
 

@@ -184,6 +184,20 @@ class ValveModel:
             return f"{name}={value:g} {sig.unit} outside [{sig.minimum:g}, {sig.maximum:g}]"
         return None
 
+    @classmethod
+    def first_refused_input(cls, name: str, values: np.ndarray) -> int | None:
+        """Index of the first value :meth:`check_input` refuses for input ``name``, or None: one numpy pass.
+
+        The same rule as :meth:`check_input` (finite and within ``[minimum,
+        maximum]``) over a whole column; the reason is ``check_input`` of that value.
+        """
+        sig = next((s for s in cls.inputs if s.name == name), None)
+        values = np.asarray(values, dtype=np.float64)
+        if sig is None:
+            return 0 if len(values) else None
+        bad = ~np.isfinite(values) | (values < sig.minimum) | (values > sig.maximum)
+        return int(np.argmax(bad)) if bad.any() else None
+
     def state_scales(self) -> np.ndarray:
         return np.array([s.scale for s in self.states], dtype=np.float64)
 
