@@ -48,6 +48,48 @@ def test_the_cli_uses_the_same_stepper_as_the_library(tmp_path):
     assert np.array_equal(got, ref.column("delivery_pressure"))
 
 
+def test_every_n_writes_the_initial_state_and_every_nth_tick_of_the_full_run(tmp_path, capsys):
+    t = np.array([0.0, 0.05, 0.3])
+    u = np.array([[0.0, SUPPLY], [0.006, SUPPLY], [0.006, SUPPLY]])
+    inp = write(tmp_path / "in.csv", ["time", "pedal_travel", "supply_pressure"], np.column_stack([t, u]).tolist())
+    assert main(["simulate", "brake_valve", "--inputs", str(inp), "--out", str(tmp_path / "full.csv")]) == 0
+    full = read_csv(tmp_path / "full.csv")
+    for n in (1, 7, 300, 301, 1000):
+        out = tmp_path / f"every{n}.csv"
+        assert main(["simulate", "brake_valve", "--inputs", str(inp), "--out", str(out), "--every", str(n)]) == 0
+        got = read_csv(out)
+        assert np.array_equal(got.time, full.time[::n])
+        assert len(got) == 300 // n + 1
+        for name, col in full.columns.items():
+            assert np.array_equal(got.columns[name], col[::n]), (n, name)
+    assert "(every 7 ticks)" in capsys.readouterr().out
+
+
+def test_out_npz_holds_the_csv_s_columns_bit_for_bit(tmp_path):
+    t = np.array([0.0, 0.05, 0.3])
+    u = np.array([[0.0, SUPPLY], [0.006, SUPPLY], [0.006, SUPPLY]])
+    inp = write(tmp_path / "in.csv", ["time", "pedal_travel", "supply_pressure"], np.column_stack([t, u]).tolist())
+    for name, extra in (("a", []), ("b", ["--every", "4"])):
+        csv_out, npz_out = tmp_path / f"{name}.csv", tmp_path / "sub" / f"{name}.NPZ"
+        assert main(["simulate", "brake_valve", "--inputs", str(inp), "--out", str(csv_out), *extra]) == 0
+        assert main(["simulate", "brake_valve", "--inputs", str(inp), "--out", str(npz_out), *extra]) == 0
+        ref = read_csv(csv_out)
+        with np.load(npz_out) as got:
+            assert list(got.keys()) == ["time", *ref.columns]
+            assert np.array_equal(got["time"], ref.time)
+            for col, values in ref.columns.items():
+                assert got[col].dtype == np.float64 and np.array_equal(got[col], values, equal_nan=True), col
+
+
+@pytest.mark.parametrize("every", ["0", "-1", "x", "1.5", "", "1_0"])
+def test_every_other_than_a_whole_number_from_1_exits_2(tmp_path, capsys, every):
+    inp = write(tmp_path / "in.csv", ["time", "pedal_travel", "supply_pressure"], [[0, 0, SUPPLY], [0.01, 0, SUPPLY]])
+    rc = main(["simulate", "brake_valve", "--inputs", str(inp), "--out", str(tmp_path / "o.csv"), "--every", every])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"--every {every}: need a whole number of ticks >= 1" in err, err
+    assert not (tmp_path / "o.csv").exists()
+
+
 @pytest.mark.parametrize("header,rows,message", [
     (["time", "pedal_travel", "supply_pressure", "pedal_force"], [[0, 0, SUPPLY, 1]], "unknown column.*pedal_force"),
     (["time", "pedal_travel"], [[0, 0]], "missing input column.*supply_pressure"),

@@ -216,6 +216,23 @@ def write_csv(path: str | Path, time: np.ndarray, names: list[str], values: np.n
         fh.writelines(fmt % tuple(row) for row in table.tolist())
 
 
+def write_trace(path: str | Path, time: np.ndarray, names: list[str], values: np.ndarray) -> None:
+    """:func:`write_csv`, or for a path ending ``.npz`` numpy's archive of one float64 array per column.
+
+    The archive holds ``time`` and each of ``names`` (``np.load(path)["time"]``),
+    every value exact, written without formatting a number.
+    """
+    path = Path(path)
+    if path.suffix.lower() != ".npz":
+        write_csv(path, time, names, values)
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    values = np.asarray(values, dtype=np.float64).reshape(len(time), len(names))
+    columns = {"time": np.asarray(time, dtype=np.float64), **{n: values[:, j] for j, n in enumerate(names)}}
+    with path.open("wb") as fh:
+        np.savez(fh, **columns)
+
+
 #: the demo's CSV names the commanded inputs ``command_<input>`` (and its outputs by their own names)
 COMMAND_PREFIX = "command_"
 

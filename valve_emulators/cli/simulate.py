@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import time
 
 import numpy as np
@@ -17,7 +18,7 @@ from ..simulate import (
     read_csv,
     signal_hint,
     simulate,
-    write_csv,
+    write_trace,
 )
 from .common import add_model_arguments, fail, model_from_args
 
@@ -27,7 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "simulate",
         help="replay an input CSV through the node's fixed-rate stepper",
         description="Replay IN.csv (time + one column per input signal, SI, held between samples) through "
-        "the same fixed-rate stepper the node uses; write every output signal, one row per tick. A CSV written "
+        "the same fixed-rate stepper the node uses; write every output signal, one row per tick (or per N ticks, "
+        "--every N). A CSV written "
         "by `valve-emulators demo` is accepted as it is: its command_<input> columns are the inputs, its recorded "
         "outputs are left out.",
     )
@@ -38,14 +40,27 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "columns); '#' lines are comments")
     p.add_argument("--out", required=True, metavar="OUT.csv",
                    help="output trace written: 'time' and every output signal, one row per tick plus the "
-                   "initial state")
+                   "initial state, each value the shortest text that reads back as the same double; a name "
+                   "ending .npz writes the same columns as a numpy archive instead (np.load(OUT)['time'], "
+                   "exact, no text formatting)")
+    p.add_argument("--every", default="1", metavar="N",
+                   help="write the initial state and every Nth tick after it (default 1: every tick); the "
+                   "stepping still runs every tick, only the output is thinned")
     p.add_argument("--rate", default=None, metavar="HZ",
                    help="tick rate, 1-100000 Hz (default: rate_hz of --params, else the valve's node rate)")
     p.set_defaults(func=run)
 
 
+def parse_every(text: str) -> int:
+    """``--every N``: a whole number >= 1, else ValueError naming the option."""
+    if not re.fullmatch(r"\s*[0-9]+\s*", text) or int(text) < 1:
+        raise ValueError(f"--every {text}: need a whole number of ticks >= 1")
+    return int(text)
+
+
 def run(args: argparse.Namespace) -> int:
     try:
+        every = parse_every(args.every)
         model = model_from_args(args)
         if args.rate is not None:
             rate = check_setting("rate_hz", parse_scalar(args.rate, f"--rate {args.rate}"), f"--rate {args.rate}")
@@ -77,11 +92,13 @@ def run(args: argparse.Namespace) -> int:
     res = simulate(model, trace.time, u, rate)
     wall = time.perf_counter() - t_wall
     try:
-        write_csv(args.out, res.time, res.output_names, res.outputs)
+        write_trace(args.out, res.time[::every], res.output_names, res.outputs[::every])
     except OSError as exc:
         return fail(f"{args.out}: {exc.strerror or exc}")
     failed = int(np.count_nonzero(res.status == 2))
     span = res.time[-1] - res.time[0]
+    thinned = f" (every {every} ticks)" if every > 1 else ""
+    failures = f"; {failed} failed tick(s) reset to rest" if failed else ""
     print(f"{model.name}: {len(res.time) - 1} ticks at {res.stepper.rate_hz:g} Hz ({span:g} s simulated in "
-          f"{wall:.2f} s wall) -> {args.out}{note}" + (f"; {failed} failed tick(s) reset to rest" if failed else ""))
+          f"{wall:.2f} s wall) -> {args.out}{thinned}{note}{failures}")
     return 0
