@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -121,3 +122,18 @@ def test_unknown_valve_and_parameter_exit_2(tmp_path, capsys):
 def test_python_dash_m_is_the_same_entry_point():
     out = subprocess.run([sys.executable, "-m", "valve_emulators", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "simulate" in out.stdout
+
+
+def test_bench_replay_prints_one_row_per_option_set(capsys):
+    from valve_emulators.replaybench import main as bench_replay
+    from valve_emulators.replaybench import simulate_argv
+
+    assert simulate_argv("ehpv", Path("in.csv"), Path("/w/o1"), "--every 10 --out OUT.npz") == [
+        "simulate", "ehpv", "--inputs", "in.csv", "--out", "/w/o1.npz", "--every", "10"]
+    assert simulate_argv("ehpv", Path("in.csv"), Path("/w/o0"), "")[-1] == "/w/o0.csv"
+    assert bench_replay(["brake_valve", "--short", "0.05", "--long", "0.1", "--repeat", "1",
+                         "--with", "", "--with", "--every 3 --out OUT.npz"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| brake_valve |")]
+    assert [r.split(" | ")[1] for r in rows] == ["(default)", "--every 3 --out OUT.npz"]
+    with pytest.raises(RuntimeError, match="exited 2"):
+        bench_replay(["brake_valve", "--short", "0.05", "--long", "0.1", "--repeat", "1", "--with", "--every 0"])
