@@ -66,9 +66,11 @@ def measure(valve: str, short: float = 2.0, long: float = 30.0, repeat: int = 2,
             work: Path | None = None, variants: Sequence[str] = DEFAULT_VARIANTS) -> dict[str, float]:
     """Real-time factors of the stepping alone (key ``"stepping"``) and of ``simulate`` end to end
     with each of ``variants`` (its options as the key; see the module docstring)."""
+    if work is None:  # the traces of a 30 s run are tens of MB: gone after the measurement
+        with tempfile.TemporaryDirectory(prefix="replay_bench_") as tmp:
+            return measure(valve, short, long, repeat, Path(tmp), variants)
     from .cli import main
 
-    work = Path(work or tempfile.mkdtemp(prefix="replay_bench_"))
     model = create(valve)
     simulate(model, *scenario_trace(valve, 0.05)[:2])  # load the compiled kernels outside the timing
     runs: dict[str, dict[float, Callable[[], object]]] = {k: {} for k in ("stepping", *variants)}
