@@ -69,7 +69,7 @@
       poppet_open_stop: 4.0e-3       # [m] chosen: the listing has no travel limit (on a pedal step its poppet flies 177 mm open); 4 mm lies above the 3.8 mm of a 0.4 in apply in 0.1 s and far above the 0.53 mm of the thesis experiments
       poppet_stop_stiffness: 1.0e+7  # [N/m] chosen: metal stop (and the floor at -inlet_rubber_height) holding the ~20 kN an instant 0.3 in pedal step puts through the graduation spring to 2 mm; a 3.8 kHz contact mode the L-stable stepper damps
       poppet_stop_damping: 5.8e+2    # [N s/m] chosen: 0.7 of critical damping of the 17.4 g poppet on the stop
-      graduation_spring_damping: 4.0e+1  # [N s/m] chosen: rubber loss of the graduation block (not in the thesis, whose undamped block lets a step release ring as a limit cycle, piston +-5.7 mm, for seconds): loss factor ~0.19 of NBR/neoprene, i.e. 0.094 of the 424 N s/m critical damping of the 157 g piston on the 286 kN/m block below its knee
+      graduation_spring_damping: 4.0e+1  # [N s/m | 0 .. 4.0e+3] chosen: rubber loss of the graduation block (not in the thesis, whose undamped block lets a step release ring as a limit cycle, piston +-5.7 mm, for seconds): loss factor ~0.19 of NBR/neoprene, i.e. 0.094 of the 424 N s/m critical damping of the 157 g piston on the 286 kN/m block below its knee
       # -- finite reservoir (model variant finite_reservoir only; sec. 2.1 item 2, sec. 5.2) --
       reservoir_volume: 2.0e-2       # [m^3 | 1.0e-4 .. 1.0e+4] chosen: a 20 L truck service reservoir (FMVSS 121 S5.1.2 asks for at least 12x the combined service brake chamber volume)
       reservoir_recharge_time: 3.0e+1  # [s] chosen: a truck compressor refills a service reservoir in tens of seconds (governor cut-in to cut-out)
