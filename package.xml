@@ -26,6 +26,7 @@
   <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-cantools</exec_depend>
   <exec_depend>python3-crccheck-pip</exec_depend>
+  <exec_depend>python3-orjson</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

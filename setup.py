@@ -28,6 +28,8 @@ INSTALL_REQUIRES = [
     "python-can>=4.2",
     "cantools>=39",
     "crccheck>=1.3",
+    # simulate's and every CSV writer's exact shortest float text at C speed (simulate.write_csv)
+    "orjson>=3.9",
 ]
 
 EXTRAS_REQUIRE = {

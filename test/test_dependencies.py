@@ -25,6 +25,7 @@ ROSDEP_KEYS = {
     "numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml", "numba": "python3-numba",
     "matplotlib": "python3-matplotlib", "can": "python3-can", "cantools": "python3-cantools",
     "rosbags": "python3-rosbags-pip", "crccheck": "python3-crccheck-pip",
+    "orjson": "python3-orjson",
 }
 #: the plugin's own runtime: pytest is the test runner that loads it
 TEST_ONLY = {"pytest"}

@@ -16,7 +16,6 @@ A valve joins the demo by adding a :class:`Script` to :data:`SCRIPTS`.
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 import shutil
@@ -33,6 +32,7 @@ import numpy as np
 
 from .models import create
 from .models.brake_valve import INCH, PSI
+from .simulate import COMMAND_PREFIX, signal_units, write_csv
 
 
 @dataclass
@@ -154,10 +154,13 @@ SCRIPTS: dict[str, Script] = {
 
 
 class _Recorder:
-    def __init__(self, script: Script, model_inputs: list[str], model_outputs: list[str]) -> None:
+    def __init__(self, script: Script, model_inputs: list[str], model_outputs: list[str],
+                 units: dict[str, str] | None = None) -> None:
         self.script = script
         self.inputs = model_inputs
         self.outputs = model_outputs
+        #: column -> unit of the CSV's units line (the valve model's signals, :func:`.simulate.signal_units`)
+        self.units = units if units is not None else signal_units(create(script.valve))
         self.rows: list[list[float]] = []
         self._last = -math.inf
         self.namespace: str | None = None  # the rig instance (CAN demo)
@@ -170,10 +173,10 @@ class _Recorder:
         self.rows.append(row)
 
     def write_csv(self, path: Path) -> None:
-        with path.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(["time"] + [f"command_{n}" for n in self.inputs] + self.outputs)
-            w.writerows(self.rows)
+        """``simulate``'s CSV format: ``time``, ``command_<input>`` per input, the outputs; the units line."""
+        names = [COMMAND_PREFIX + n for n in self.inputs] + self.outputs
+        rows = np.array(self.rows, dtype=np.float64).reshape(len(self.rows), 1 + len(names))
+        write_csv(path, rows[:, 0], names, rows[:, 1:], self.units)
 
     def column(self, name: str) -> np.ndarray:
         names = ["time"] + self.inputs + self.outputs

@@ -35,7 +35,7 @@ import numpy as np
 
 from .bench import all_valves, machine_description, scenario
 from .models import create
-from .simulate import simulate, write_csv
+from .simulate import signal_units, simulate, write_csv
 
 
 def scenario_trace(valve: str, seconds: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -77,7 +77,7 @@ def measure(valve: str, short: float = 2.0, long: float = 30.0, repeat: int = 2,
     for seconds in (short, long):
         t, u, names = scenario_trace(valve, seconds)
         inp = work / f"{valve}_{seconds:g}s.csv"
-        write_csv(inp, t, names, u)
+        write_csv(inp, t, names, u, signal_units(model))
         runs["stepping"][seconds] = lambda t=t, u=u: simulate(model, t, u)
         for i, options in enumerate(variants):
             argv = simulate_argv(valve, inp, work / f"{valve}_{seconds:g}s_out{i}", options)

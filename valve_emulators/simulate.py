@@ -1,10 +1,16 @@
 """Offline replay of an input trace through the node's own fixed-rate stepper.
 
-CSV format (both directions): a header row, a ``time`` column in seconds
-(strictly increasing), then one column per signal named exactly like the
-topic, values in SI units (pressures absolute Pa). Inputs are held between
-samples; a sample that falls inside a tick splits the tick there (the same
-sub-tick event mechanism the node uses for message receive times).
+CSV format (both directions, and the demo's and ``gap``'s): a header row, a
+``time`` column in seconds (strictly increasing), then one column per signal
+named exactly like the topic, values in SI units (pressures absolute Pa).
+The line after the header may declare the units, ``# units: time=s,
+delivery_pressure=Pa,...`` (:data:`UNITS_TAG`): every writer here writes it
+from the model's signal declarations, every reader that knows the model
+refuses a column whose declared unit is not the model's
+(:func:`check_units`); a file without it (older files, hand-written ones) is
+read as SI. Inputs are held between samples; a sample that falls inside a
+tick splits the tick there (the same sub-tick event mechanism the node uses
+for message receive times).
 """
 
 from __future__ import annotations
@@ -15,8 +21,8 @@ import io
 import math
 import re
 from array import array
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
@@ -26,6 +32,11 @@ from .models.base import ValveModel
 from .params import check_setting
 from .stepper import FixedRateStepper
 
+try:  # the fast exact float formatting of write_csv (a declared requirement; without it, repr row by row)
+    import orjson
+except ImportError:  # pragma: no cover - orjson is in setup.py's install_requires
+    orjson = None
+
 
 class TraceError(ValueError):
     """An input trace that cannot be replayed (the message says why)."""
@@ -33,10 +44,12 @@ class TraceError(ValueError):
 
 @dataclass
 class Trace:
-    """Columns of a CSV trace: ``time`` plus named signals."""
+    """Columns of a CSV trace: ``time`` plus named signals; ``units`` as the file's units line declared them
+    (column -> unit, ``time`` included; empty for a file without one)."""
 
     time: np.ndarray
     columns: dict[str, np.ndarray]
+    units: dict[str, str] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.time)
@@ -53,6 +66,74 @@ MAX_LINE_BYTES = 2**20
 TIME_RESOLUTION_TICKS = 1e-3
 _NUMBER = re.compile(r"^\s*[-+]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|inf|infinity|nan)\s*$",
                      re.IGNORECASE)
+
+
+#: the comment line that declares the columns' units: ``# units: time=s,delivery_pressure=Pa``
+UNITS_TAG = "# units:"
+_UNITS_LINE = re.compile(r"^\s*#\s*units\s*:(.*)$", re.IGNORECASE | re.DOTALL)
+_UNITS_LINE_BYTES = re.compile(rb"#[ \t]*units[ \t]*:([^\r\n]*)\r?\n", re.IGNORECASE)
+_COLUMN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def signal_units(model: ValveModel) -> dict[str, str]:
+    """Column -> unit of every column a trace of ``model`` can have: ``time`` (s), each input and output
+    (its :class:`~valve_emulators.models.base.Signal` unit, the DBC's too) and the demo's ``command_<input>``."""
+    units = {"time": "s"}
+    units.update({s.name: s.unit for s in (*model.inputs, *model.outputs)})
+    units.update({COMMAND_PREFIX + s.name: s.unit for s in model.inputs})
+    return units
+
+
+def units_line(names: list[str], units: Mapping[str, str]) -> str:
+    """The units line (no line end) of the columns ``names`` that ``units`` has a unit for."""
+    pairs = []
+    for n in names:
+        if n in units:
+            u = str(units[n]).strip()
+            if not u or any(c in u for c in ",=\r\n"):
+                raise ValueError(f"unit {units[n]!r} of {n}: need a non-empty unit without ',', '=' or a line end")
+            pairs.append(f"{n}={u}")
+    return f"{UNITS_TAG} {','.join(pairs)}"
+
+
+def parse_units(text: str, where: str) -> dict[str, str] | None:
+    """The ``column -> unit`` of a units line, None if ``text`` is not one; TraceError if it is malformed."""
+    m = _UNITS_LINE.match(text.rstrip("\r\n"))
+    if m is None:
+        return None
+    units: dict[str, str] = {}
+    for pair in m.group(1).split(","):
+        name, eq, unit = (p.strip() for p in pair.partition("="))
+        if not eq or not _COLUMN_NAME.fullmatch(name) or not unit:
+            raise TraceError(f"{where}: units line: {pair.strip()[:40]!r} is not column=unit "
+                             f"(e.g. '{UNITS_TAG} time=s,delivery_pressure=Pa')")
+        if name in units:
+            raise TraceError(f"{where}: units line: {name} given twice")
+        units[name] = " ".join(unit.split())
+    return units
+
+
+def _check_units_columns(units: dict[str, str], header: list[str], where: str) -> None:
+    unknown = [n for n in units if n not in header]
+    if unknown:
+        raise TraceError(f"{where}: units line names {', '.join(unknown)}, not column(s) of the header "
+                         f"({', '.join(header)})")
+
+
+def check_units(trace: Trace, model: ValveModel, source: str | Path = "") -> None:
+    """TraceError unless every unit the file declared is the model's for that column (:func:`signal_units`).
+
+    Columns the model does not know are not judged here (the input check refuses or ``gap`` ignores
+    them); a file without a units line passes (read as SI).
+    """
+    expected = signal_units(model)
+    for name, found in trace.units.items():
+        want = expected.get(name)
+        if want is not None and found != want:
+            where = f"{source}: " if source else ""
+            raise TraceError(f"{where}column {name}: unit {found!r} in the units line, {model.name} expects "
+                             f"{want!r} (SI; pressures absolute Pa): convert the column to {want} and declare it "
+                             f"so, or drop the units line")
 
 
 def _text_lines(fh: BinaryIO, path: Path) -> Iterator[str]:
@@ -103,7 +184,17 @@ def _read_plain_csv(path: Path) -> Trace | None:
     if head is None or head.end() > MAX_LINE_BYTES:
         return None
     header = data[bom:head.end()].rstrip(b"\r\n").decode("ascii").split(",")
-    body = data[head.end():]
+    units: dict[str, str] = {}
+    declared = _UNITS_LINE_BYTES.match(data, head.end())
+    if declared is not None:  # the units line right after the header; any problem: the row reader says it
+        try:
+            units = parse_units(data[declared.start():declared.end()].decode("utf-8"), str(path)) or {}
+            _check_units_columns(units, header, str(path))
+        except (TraceError, UnicodeDecodeError):
+            return None
+        if declared.end() - head.end() > MAX_LINE_BYTES:
+            return None
+    body = data[head.end() if declared is None else declared.end():]
     if "time" not in header or len(set(header)) != len(header) or not body or body.translate(None, _PLAIN_BODY):
         return None
     if body.endswith(b"\r"):
@@ -135,20 +226,26 @@ def _read_plain_csv(path: Path) -> Trace | None:
         start = stop
     cols = {h: table[:, j].copy() for j, h in enumerate(header)}
     time = cols.pop("time")
-    return Trace(time, cols)
+    return Trace(time, cols, units)
 
 
-def read_csv(path: str | Path) -> Trace:
+def read_csv(path: str | Path, model: ValveModel | None = None) -> Trace:
     """Read a trace; raises :class:`TraceError` for anything malformed.
 
     Numbers are plain decimal (``1e30``, ``.5``, ``nan``, ``inf``; no digit
     separators); an empty field is NaN. At most :data:`MAX_ROWS` data rows.
-    A plain file is read in bulk (:func:`_read_plain_csv`), anything else row
-    by row; both give the same trace.
+    A units line (:data:`UNITS_TAG`, before the first data row) goes to
+    :attr:`Trace.units`; with ``model`` every declared unit is checked
+    against it (:func:`check_units`). A plain file, with or without the
+    units line after its header, is read in bulk (:func:`_read_plain_csv`),
+    anything else row by row; both give the same trace.
     """
     path = Path(path)
     plain = _read_plain_csv(path)
-    return plain if plain is not None else _read_rows(path)
+    trace = plain if plain is not None else _read_rows(path)
+    if model is not None:
+        check_units(trace, model, path)
+    return trace
 
 
 def _read_rows(path: Path) -> Trace:
@@ -159,6 +256,7 @@ def _read_rows(path: Path) -> Trace:
         raise TraceError(f"{path}: {exc.strerror or exc}") from exc
     header: list[str] | None = None
     columns: list[array] = []
+    units: dict[str, str] | None = None
     lineno = 0
     with fh:
         reader = csv.reader(_text_lines(fh, path))
@@ -166,6 +264,16 @@ def _read_rows(path: Path) -> Trace:
             for row in reader:
                 lineno = reader.line_num
                 if not row or row[0].lstrip().startswith("#"):
+                    declared = parse_units(",".join(row), f"{path}:{lineno}") if row else None
+                    if declared is not None:
+                        if columns and len(columns[0]):
+                            raise TraceError(f"{path}:{lineno}: units line after the first data row (put it "
+                                             "right after the header)")
+                        if units is not None:
+                            raise TraceError(f"{path}:{lineno}: a second units line")
+                        units = declared
+                        if header is not None:
+                            _check_units_columns(units, header, f"{path}:{lineno}")
                     continue
                 if header is None:
                     header = [h.strip() for h in row]
@@ -174,6 +282,8 @@ def _read_rows(path: Path) -> Trace:
                     if len(set(header)) != len(header):
                         raise TraceError(f"{path}:{lineno}: duplicate column names in {header}")
                     columns = [array("d") for _ in header]
+                    if units is not None:
+                        _check_units_columns(units, header, f"{path}:{lineno}")
                     continue
                 if len(row) != len(header):
                     raise TraceError(f"{path}:{lineno}: {len(row)} fields, header has {len(header)}")
@@ -196,35 +306,61 @@ def _read_rows(path: Path) -> Trace:
         raise TraceError(f"{path}: no data rows")
     cols = {h: np.frombuffer(c, dtype=np.float64).copy() for h, c in zip(header, columns)}
     time = cols.pop("time")
-    return Trace(time, cols)
+    return Trace(time, cols, units or {})
 
 
-def write_csv(path: str | Path, time: np.ndarray, names: list[str], values: np.ndarray) -> None:
-    """``time`` and ``values`` (one row per time) under a header, each value as ``repr(float)``.
+#: rows formatted at a time by :func:`write_csv` (bounds the text held in memory)
+_WRITE_BLOCK_ROWS = 16384
 
-    The same bytes as ``csv.writer`` with ``repr`` of every value (the
-    shortest text that reads back as the same double), written in bulk.
+
+def _format_rows(block: np.ndarray) -> bytes:
+    """The CSV rows of ``block`` (2-D float64), each value the shortest digits that read back as the same double.
+
+    Finite blocks in one ``orjson`` call (Ryu-style shortest round trip, C speed): Python's ``repr`` digits,
+    written ``1e-7`` where ``repr`` writes ``1e-07`` and positionally between 1e-6 and 1e-4
+    (``0.0000181`` for ``1.81e-05``). A block with a NaN or infinity (which orjson writes as ``null``), or any
+    block without orjson, in ``repr`` (``nan``, ``inf``, ``-inf``) row by row.
+    """
+    if orjson is not None and block.size and np.isfinite(block).all():
+        text = orjson.dumps(np.ascontiguousarray(block), option=orjson.OPT_SERIALIZE_NUMPY)
+        return text[2:-2].replace(b"],[", b"\r\n") + b"\r\n"
+    fmt = ",".join(["%r"] * block.shape[1]) + "\r\n"
+    return "".join(fmt % tuple(row) for row in block.tolist()).encode("ascii")
+
+
+def write_csv(path: str | Path, time: np.ndarray, names: list[str], values: np.ndarray,
+              units: Mapping[str, str] | None = None) -> None:
+    """``time`` and ``values`` (one row per time) under a header, each value exact (:func:`_format_rows`).
+
+    With ``units`` (column -> unit, e.g. :func:`signal_units` of the model) the line after the header
+    declares the unit of ``time`` and of every named column that has one (:func:`units_line`). Every value
+    reads back (``float``, numpy, this module's readers) as the same double, bit for bit; lines end in
+    ``\\r\\n`` as ``csv.writer``'s do.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     table = np.column_stack([np.asarray(time, dtype=np.float64), np.asarray(values, dtype=np.float64)])
     header = io.StringIO()
     csv.writer(header).writerow(["time", *names])
-    fmt = ",".join(["%r"] * table.shape[1]) + "\r\n"
-    with path.open("w", newline="") as fh:
-        fh.write(header.getvalue())
-        fh.writelines(fmt % tuple(row) for row in table.tolist())
+    if units is not None:
+        header.write(units_line(["time", *names], {"time": "s", **units}) + "\r\n")
+    with path.open("wb") as fh:
+        fh.write(header.getvalue().encode("utf-8"))
+        for first in range(0, len(table), _WRITE_BLOCK_ROWS):
+            fh.write(_format_rows(table[first:first + _WRITE_BLOCK_ROWS]))
 
 
-def write_trace(path: str | Path, time: np.ndarray, names: list[str], values: np.ndarray) -> None:
-    """:func:`write_csv`, or for a path ending ``.npz`` numpy's archive of one float64 array per column.
+def write_trace(path: str | Path, time: np.ndarray, names: list[str], values: np.ndarray,
+                units: Mapping[str, str] | None = None) -> None:
+    """:func:`write_csv` (with its units line from ``units``), or for a path ending ``.npz`` numpy's archive
+    of one float64 array per column.
 
     The archive holds ``time`` and each of ``names`` (``np.load(path)["time"]``),
-    every value exact, written without formatting a number.
+    every value exact, written without formatting a number (SI, as the CSV; no units in it).
     """
     path = Path(path)
     if path.suffix.lower() != ".npz":
-        write_csv(path, time, names, values)
+        write_csv(path, time, names, values, units)
         return
     path.parent.mkdir(parents=True, exist_ok=True)
     values = np.asarray(values, dtype=np.float64).reshape(len(time), len(names))
@@ -261,7 +397,11 @@ def from_command_columns(trace: Trace, model: ValveModel) -> Trace:
             columns[base] = _held(col, defaults[base])
         else:
             columns[name] = col
-    return Trace(trace.time, columns)
+    units = {}
+    for name, unit in trace.units.items():
+        base = name[len(COMMAND_PREFIX):] if name.startswith(COMMAND_PREFIX) else None
+        units[base if base in defaults else name] = unit
+    return Trace(trace.time, columns, units)
 
 
 def _held(values: np.ndarray, default: float) -> np.ndarray:

@@ -17,6 +17,7 @@ from ..simulate import (
     from_command_columns,
     read_csv,
     signal_hint,
+    signal_units,
     simulate,
     write_trace,
 )
@@ -71,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     except (ParameterError, ValueError) as exc:
         return fail(str(exc))
     try:
-        trace = read_csv(args.inputs)
+        trace = read_csv(args.inputs, model)
         commands = from_command_columns(trace, model)
     except TraceError as exc:
         return fail(f"{exc}; {signal_hint(model)}")
@@ -92,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     res = simulate(model, trace.time, u, rate)
     wall = time.perf_counter() - t_wall
     try:
-        write_trace(args.out, res.time[::every], res.output_names, res.outputs[::every])
+        write_trace(args.out, res.time[::every], res.output_names, res.outputs[::every], signal_units(model))
     except OSError as exc:
         return fail(f"{args.out}: {exc.strerror or exc}")
     failed = int(np.count_nonzero(res.status == 2))

@@ -157,7 +157,7 @@ def noise_floor(values: np.ndarray) -> float:
 # ---------------------------------------------------------------------------
 def _columns_csv(path: Path, model: ValveModel) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], list[str]]:
     try:
-        trace = from_command_columns(read_csv(path), model)  # a demo CSV: command_<input> are the inputs
+        trace = from_command_columns(read_csv(path, model), model)  # a demo CSV: command_<input> are the inputs
     except TraceError as exc:
         raise GapInputError(str(exc)) from None
     t = trace.time
@@ -377,9 +377,9 @@ def whole(recording: Recording, role: str) -> Block:
 
 def save_csv(recording: Recording, path: str | Path, model: ValveModel) -> Path:
     """Write ``recording`` in the ``simulate`` CSV format (time, inputs, measured outputs)."""
-    from ..simulate import write_csv
+    from ..simulate import signal_units, write_csv
 
     names = model.input_names() + [s for s in model.output_names() if s in recording.measured]
     values = np.column_stack([recording.inputs] + [recording.measured[s] for s in names[len(model.input_names()):]])
-    write_csv(path, recording.time, names, values)
+    write_csv(path, recording.time, names, values, signal_units(model))
     return Path(path)

@@ -31,7 +31,7 @@ from ..models import create, model_class
 from ..models.base import ValveModel
 from ..params import PHYSICS, ParameterFile
 from ..rig.config import BridgeSpec, RigSpec, SupervisorSpec, ValveInstance, load_rig
-from ..simulate import Trace, read_csv, simulate, write_csv
+from ..simulate import Trace, read_csv, signal_units, simulate, write_csv
 from .ros import NodeProcess, Probe
 
 #: a ``commands`` stamp this far from its receive time is not used (the node's own rule)
@@ -91,9 +91,11 @@ class Recording:
     """
 
     def __init__(self, output_names: Sequence[str], input_names: Sequence[str], initial_inputs: np.ndarray,
-                 t_begin: float) -> None:
+                 t_begin: float, units: Mapping[str, str] | None = None) -> None:
         self.output_names = list(output_names)
         self.input_names = list(input_names)
+        #: column -> unit written in the CSVs' units line (:func:`~valve_emulators.simulate.signal_units`)
+        self.units = dict(units or {})
         self.initial_inputs = np.array(initial_inputs, dtype=np.float64)
         #: ROS time (s) from which samples belong to this recording
         self.t_begin = float(t_begin)
@@ -197,13 +199,13 @@ class Recording:
     def to_csv(self, path: str | Path) -> Path:
         """The recorded outputs in ``simulate``'s CSV format (``time`` + one column per output)."""
         t, y = self.snapshot()
-        write_csv(path, t, self.output_names, y)
+        write_csv(path, t, self.output_names, y, self.units)
         return Path(path)
 
     def inputs_to_csv(self, path: str | Path) -> Path:
         """The inputs seen, as an input CSV that ``valve-emulators simulate --inputs`` replays."""
         t, u = self.inputs_trace()
-        write_csv(path, t, self.input_names, u)
+        write_csv(path, t, self.input_names, u, self.units)
         return Path(path)
 
 
@@ -360,7 +362,8 @@ class EmulatedValve:
 
     # -- probe callbacks (the executor thread) ----------------------------------------------
     def _new_recording(self, t_begin: float) -> Recording:
-        return Recording(self.output_names, self.input_names, self.model.default_inputs(), t_begin)
+        return Recording(self.output_names, self.input_names, self.model.default_inputs(), t_begin,
+                         signal_units(self.model))
 
     def _on_outputs(self, _t: float, msg: Any) -> None:
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
@@ -497,7 +500,7 @@ class EmulatedValve:
         ``simulate`` reads it: ``time`` + input columns, SI) in real time (``speed`` x); returns after
         its last row. Columns may be a subset of the inputs; NaN cells are not sent."""
         if not isinstance(trace, Trace):
-            trace = read_csv(trace)
+            trace = read_csv(trace, self.model)  # a declared unit that is not the model's is refused
         unknown = [c for c in trace.columns if c not in self.input_names]
         if unknown:
             raise KeyError(f"{self.valve} has no input(s) {', '.join(unknown)}; inputs: "

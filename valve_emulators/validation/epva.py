@@ -29,7 +29,6 @@ events, so they land at their exact times inside a tick.
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -149,12 +148,13 @@ def input_rows(test: Experiment | int, n_cycles: int = 3, rate_hz: float | None 
 def write_input_csv(test: Experiment | int, path: str | Path, n_cycles: int = 3, rate_hz: float | None = None) -> Path:
     """Write a test's input CSV (``time,solenoid_1,solenoid_2,supply_pressure``) for
     ``valve-emulators simulate epva --inputs IN.csv --out OUT.csv``."""
+    from ..models import create
+    from ..simulate import signal_units, write_csv
+
     path = Path(path)
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["time", "solenoid_1", "solenoid_2", "supply_pressure"])
-        for row in input_rows(test, n_cycles, rate_hz):
-            w.writerow([repr(v) for v in row])
+    rows = np.array(input_rows(test, n_cycles, rate_hz), dtype=np.float64).reshape(-1, 4)
+    write_csv(path, rows[:, 0], ["solenoid_1", "solenoid_2", "supply_pressure"], rows[:, 1:],
+              signal_units(create("epva")))
     return path
 
 
