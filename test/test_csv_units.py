@@ -244,3 +244,19 @@ def test_without_orjson_the_writer_writes_the_same_values(tmp_path, monkeypatch)
     a, b = read_csv(fast), read_csv(slow)
     assert a.units == b.units and all(np.array_equal(a.columns[n], b.columns[n]) for n in "abc")
     assert slow.read_text().splitlines()[2].split(",")[1] == repr(float(values[0, 0]))
+
+
+@pytest.mark.parametrize("text", [
+    "time,a\n-0,1\n1,-0\n2,-0e0\n",  # JSON reads the integer -0 as 0: the fast parse must not
+    "time,a\n0,1\n1,+2\n",  # not JSON: float field by field, still in bulk
+    "time,a\n0,123456789012345678901234567890\n1,9007199254740993\n2,2.4703282292062328e-324\n",
+])
+def test_the_bulk_parse_reads_every_number_as_float_does(tmp_path, text):
+    path = tmp_path / "n.csv"
+    path.write_text(text)
+    bulk = sim._read_plain_csv(path)
+    assert bulk is not None
+    rows = sim._read_rows(path)
+    assert bulk.time.tobytes() == rows.time.tobytes() and bulk.columns["a"].tobytes() == rows.columns["a"].tobytes()
+    want = [float(line.split(",")[1]) for line in text.splitlines()[1:]]
+    assert bulk.columns["a"].tobytes() == np.array(want).tobytes()

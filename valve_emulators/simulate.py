@@ -218,15 +218,34 @@ def _read_plain_csv(path: Path) -> Trace | None:
                 or np.any(e - starts + 1 > MAX_LINE_BYTES)
                 or np.any(np.add.reduceat(b == ord(","), starts, dtype=np.intp) != k - 1)):
             return None
-        fields = block.replace(b"\r", b"").replace(b"\n", b",").split(b",")[:-1]
-        try:
-            table[first:first + len(e)] = np.fromiter(map(float, fields), np.float64, len(fields)).reshape(-1, k)
-        except ValueError:
+        numbers = _parse_numbers(block.replace(b"\r", b"").replace(b"\n", b","))
+        if numbers is None or numbers.size != len(e) * k:
             return None
+        table[first:first + len(e)] = numbers.reshape(-1, k)
         start = stop
     cols = {h: table[:, j].copy() for j, h in enumerate(header)}
     time = cols.pop("time")
     return Trace(time, cols, units)
+
+
+def _parse_numbers(fields: bytes) -> np.ndarray | None:
+    """The comma-terminated numbers ``fields`` (``b"1.5,-2,"``) as float64, each as ``float`` reads it; None if
+    ``float`` refuses one.
+
+    In one ``orjson`` parse (a JSON array: correctly rounded, as ``float``) where the text is JSON numbers;
+    anything JSON does not have (``+1``, ``.5``, ``5.``, ``01``, ``1e400``) with ``float`` field by field. The
+    one JSON number ``float`` reads otherwise, the integer ``-0`` (JSON: 0, ``float``: -0.0), goes there too.
+    """
+    if orjson is not None and b",-0," not in b"," + fields:
+        try:
+            return np.array(orjson.loads(b"[" + fields[:-1] + b"]"), dtype=np.float64)
+        except (orjson.JSONDecodeError, OverflowError, ValueError, TypeError):
+            pass  # float says what it makes of it
+    items = fields.split(b",")[:-1]
+    try:
+        return np.fromiter(map(float, items), np.float64, len(items))
+    except ValueError:
+        return None
 
 
 def read_csv(path: str | Path, model: ValveModel | None = None) -> Trace:
