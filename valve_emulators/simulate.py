@@ -133,7 +133,7 @@ def check_units(trace: Trace, model: ValveModel, source: str | Path = "") -> Non
             where = f"{source}: " if source else ""
             raise TraceError(f"{where}column {name}: unit {found!r} in the units line, {model.name} expects "
                              f"{want!r} (SI; pressures absolute Pa): convert the column to {want} and declare it "
-                             f"so, or drop the units line")
+                             "so")
 
 
 def _text_lines(fh: BinaryIO, path: Path) -> Iterator[str]:

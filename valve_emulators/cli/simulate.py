@@ -38,10 +38,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--inputs", required=True, metavar="IN.csv",
                    help="input trace: a 'time' column (s, strictly increasing) and one column per input signal "
                    "named like its topic, SI units, pressures absolute Pa (or a demo CSV with command_<input> "
-                   "columns); '#' lines are comments")
+                   "columns); '#' lines are comments; a units line after the header ('# units: time=s,"
+                   "pedal_travel=m,...') is checked: a column in another unit than the valve's is refused")
     p.add_argument("--out", required=True, metavar="OUT.csv",
                    help="output trace written: 'time' and every output signal, one row per tick plus the "
-                   "initial state, each value the shortest text that reads back as the same double; a name "
+                   "initial state, the units line after the header, each value exact (the shortest digits "
+                   "that read back as the same double); a name "
                    "ending .npz writes the same columns as a numpy archive instead (np.load(OUT)['time'], "
                    "exact, no text formatting)")
     p.add_argument("--every", default="1", metavar="N",
