@@ -99,7 +99,8 @@ def test_input_csv_holds_the_edges_of_table_1(tmp_path):
     path = val.write_input_csv(2, tmp_path / "t2.csv", n_cycles=2)
     rows = list(csv.reader(path.open()))
     assert rows[0] == ["time", "solenoid_1", "solenoid_2", "supply_pressure"]
-    data = np.array(rows[1:], dtype=float)
+    assert rows[1] == ["# units: time=s", "solenoid_1=1", "solenoid_2=1", "supply_pressure=Pa"]  # the units line
+    data = np.array(rows[2:], dtype=float)
     assert data[0].tolist() == [0.0, 0.0, 0.0, val.P_ATM + 30.0 * val.PSI]
     # cycle 1: S1 on at 5 ms, S2 at 10 ms, S1 off at 35 ms, S2 off at 40 ms; period 100 ms
     np.testing.assert_allclose(data[1:5, 0], [0.005, 0.010, 0.035, 0.040])
