@@ -34,7 +34,13 @@ def _random_values(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarr
     return mant * 10.0 ** rng.integers(-12, 18, shape)
 
 
-def test_write_csv_writes_the_bytes_csv_writer_with_repr_wrote(tmp_path):
+@pytest.mark.parametrize("fast", [True, False])
+def test_write_csv_writes_the_bytes_csv_writer_with_repr_wrote_for_blocks_with_nan_or_without_orjson(
+        tmp_path, monkeypatch, fast):
+    """A block with a NaN or an infinity, and every block without orjson, is written with ``repr``
+    (a finite block with orjson: the same digits, ``test_csv_units.py``)."""
+    if not fast:
+        monkeypatch.setattr(sim, "orjson", None)
     rng = np.random.default_rng(3)
     values = _random_values(rng, (400, 5))
     values[:len(SPECIALS), 0] = SPECIALS
