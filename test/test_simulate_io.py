@@ -91,7 +91,8 @@ def _outcome(read, path: Path) -> tuple[str, object]:
         trace = read(path)
     except TraceError as exc:
         return "error", str(exc)
-    return "trace", (list(trace.columns), trace.time.tobytes(), [c.tobytes() for c in trace.columns.values()])
+    return "trace", (list(trace.columns), trace.time.tobytes(), [c.tobytes() for c in trace.columns.values()],
+                     trace.units)
 
 
 def test_a_plain_file_is_read_in_bulk_bit_for_bit_as_row_by_row(tmp_path):
@@ -150,10 +151,13 @@ _plain_cell = st.one_of(st.floats().map(repr),
 @settings(max_examples=400, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(rows=st.lists(st.lists(_plain_cell, min_size=1, max_size=4), min_size=1, max_size=8),
-       crlf=st.booleans(), final_newline=st.booleans())
-def test_bulk_and_row_reader_agree_on_any_rows_of_plain_characters(tmp_path_factory, rows, crlf, final_newline):
+       crlf=st.booleans(), final_newline=st.booleans(),
+       units=st.sampled_from(["", "# units: time=s,a=Pa\n", "#units:a=m^3/s , b = N m\r\n", "# units: b\n",
+                              "# units: time=s,zz=Pa\n", "# Units: a=Pa,a=Pa\n", "# a comment\n"]))
+def test_bulk_and_row_reader_agree_on_any_rows_of_plain_characters(tmp_path_factory, rows, crlf, final_newline,
+                                                                      units):
     end = "\r\n" if crlf else "\n"
-    text = "time,a,b\n" + end.join(",".join(r) for r in rows) + (end if final_newline else "")
+    text = "time,a,b\n" + units + end.join(",".join(r) for r in rows) + (end if final_newline else "")
     path = tmp_path_factory.getbasetemp() / "plain_fuzz.csv"
     path.write_bytes(text.encode())
     assert _outcome(read_csv, path) == _outcome(sim._read_rows, path)
