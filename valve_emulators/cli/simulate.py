@@ -17,6 +17,7 @@ from ..simulate import (
     from_command_columns,
     read_csv,
     signal_hint,
+    signal_units,
     simulate,
     write_trace,
 )
@@ -37,10 +38,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--inputs", required=True, metavar="IN.csv",
                    help="input trace: a 'time' column (s, strictly increasing) and one column per input signal "
                    "named like its topic, SI units, pressures absolute Pa (or a demo CSV with command_<input> "
-                   "columns); '#' lines are comments")
+                   "columns); '#' lines are comments; a units line after the header ('# units: time=s,"
+                   "pedal_travel=m,...') is checked: a column in another unit than the valve's is refused")
     p.add_argument("--out", required=True, metavar="OUT.csv",
                    help="output trace written: 'time' and every output signal, one row per tick plus the "
-                   "initial state, each value the shortest text that reads back as the same double; a name "
+                   "initial state, the units line after the header, each value exact (the shortest digits "
+                   "that read back as the same double); a name "
                    "ending .npz writes the same columns as a numpy archive instead (np.load(OUT)['time'], "
                    "exact, no text formatting)")
     p.add_argument("--every", default="1", metavar="N",
@@ -71,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     except (ParameterError, ValueError) as exc:
         return fail(str(exc))
     try:
-        trace = read_csv(args.inputs)
+        trace = read_csv(args.inputs, model)
         commands = from_command_columns(trace, model)
     except TraceError as exc:
         return fail(f"{exc}; {signal_hint(model)}")
@@ -92,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     res = simulate(model, trace.time, u, rate)
     wall = time.perf_counter() - t_wall
     try:
-        write_trace(args.out, res.time[::every], res.output_names, res.outputs[::every])
+        write_trace(args.out, res.time[::every], res.output_names, res.outputs[::every], signal_units(model))
     except OSError as exc:
         return fail(f"{args.out}: {exc.strerror or exc}")
     failed = int(np.count_nonzero(res.status == 2))
