@@ -248,7 +248,10 @@ def test_the_test_ecu_drives_every_valve_and_the_status_reflects_the_model(valve
 
         ok = ecu.wait_status(inst.namespace, close, 10.0)
         reading = ecu.latest(inst.namespace)
-        assert ok, (f"{inst.namespace}: status {reading.values}, offline model {expected}; valve "
+        seen_forwarded = ({n: forwarded(probe, inst, n, t0)[-3:] for n in step} if bridge is not None
+                          else "(in-node path)")
+        assert ok, (f"{inst.namespace}: status {reading.values}, offline model {expected}; step {step}, "
+                    f"forwarded by the bridge since the step {seen_forwarded}; valve "
                     f"{node_status(probe, t0, f'{inst.namespace}/{inst.valve}')}; endpoint "
                     f"{bridge_status(probe, t0, f'({inst.valve})')}\nnode log: {nodes[0].output()[-4000:]}\n"
                     f"bridge log: {bridge.output()[-2000:] if bridge else ''}")
