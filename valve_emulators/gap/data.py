@@ -1,4 +1,4 @@
-"""Measured traces for the gap diagnosis: CSV or rosbag2, on the model's tick grid.
+"""Measured traces for the gap diagnosis: CSV, rosbag2 or a CAN log, on the model's tick grid.
 
 A :class:`Recording` is what a rig measured: the model's inputs (held
 between samples, as ``simulate`` holds them) and one or more measured outputs
@@ -25,8 +25,16 @@ Sources:
 * rosbag2 (a directory with ``metadata.yaml``, or a bare ``.mcap`` /
   ``.db3``), read with ``rosbags``: every topic whose last name component is a
   model signal (``/rig/front_axle/delivery_pressure``), ``std_msgs/Float64``
-  (``data``) or ``sensor_msgs/FluidPressure`` (``fluid_pressure``), time = the
-  bag's receive stamp.
+  (``data``) or ``sensor_msgs/FluidPressure`` (``fluid_pressure``); time =
+  the message's ``header.stamp`` where it has a header with a non-zero stamp
+  (the time the value was sampled), else the bag's receive stamp.
+* a CAN log (candump ``-L`` ``.log``, Vector ``.asc`` / ``.blf``, and the
+  other formats python-can reads), read with :func:`~valve_emulators.can.logs.read_log`
+  (``can.LogReader``) and decoded with the project's DBC through the bridge
+  mapping (``config/can_bridge.yaml``, :mod:`valve_emulators.can.mapping`):
+  the valve's command frame gives its inputs, its status frame(s) its outputs,
+  each value at its frame's time stamp, checked by the frame's E2E profile
+  (:class:`~valve_emulators.can.frames.FrameDecoder`).
 
 Anything unusable raises :class:`GapInputError` (the CLI's exit code 2) with a
 message that names what is valid.
@@ -169,6 +177,16 @@ def _columns_csv(path: Path, model: ValveModel) -> tuple[dict[str, tuple[np.ndar
     return {name: (t, col) for name, col in trace.columns.items()}, []
 
 
+def _stamp_s(msg: object) -> float | None:
+    """``header.stamp`` of a message in seconds, None without a header or for an unset (zero) stamp."""
+    header = getattr(msg, "header", None)
+    stamp = getattr(header, "stamp", None)
+    if stamp is None:
+        return None
+    t = float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+    return t if t > 0.0 else None
+
+
 def _columns_rosbag(path: Path, model: ValveModel) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], list[str]]:
     try:
         from rosbags.highlevel import AnyReader
@@ -179,6 +197,7 @@ def _columns_rosbag(path: Path, model: ValveModel) -> tuple[dict[str, tuple[np.n
     notes: list[str] = []
     series: dict[str, tuple[list[float], list[float]]] = {}
     topics: dict[str, str] = {}
+    stamped: dict[str, list[int]] = {}  # per signal: [messages timed by header.stamp, by receive time]
     try:
         with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
             conns = []
@@ -202,7 +221,10 @@ def _columns_rosbag(path: Path, model: ValveModel) -> tuple[dict[str, tuple[np.n
                                         "or sensor_msgs/FluidPressure")
                 base = c.topic.rstrip("/").rsplit("/", 1)[-1]
                 ts, vs = series.setdefault(base, ([], []))
-                ts.append(stamp * 1e-9)
+                header_t = _stamp_s(msg)
+                count = stamped.setdefault(base, [0, 0])
+                count[0 if header_t is not None else 1] += 1
+                ts.append(header_t if header_t is not None else stamp * 1e-9)
                 vs.append(value)
     except GapInputError:
         raise
@@ -221,16 +243,150 @@ def _columns_rosbag(path: Path, model: ValveModel) -> tuple[dict[str, tuple[np.n
         keep = np.concatenate([[True], np.diff(t) > 0])  # same stamp twice: keep the first
         out[name] = (t[keep], v[keep])
     notes.append("rosbag2 topics: " + ", ".join(f"{k} <- {topics[k]}" for k in sorted(topics)))
+    by_header = sorted(k for k, (h, r) in stamped.items() if h and not r)
+    by_receive = sorted(k for k, (h, r) in stamped.items() if r and not h)
+    mixed = sorted(k for k, (h, r) in stamped.items() if h and r)
+    notes.append("time: " + "; ".join(text for text in (
+        f"header.stamp for {', '.join(by_header)}" if by_header else "",
+        f"bag receive time for {', '.join(by_receive)} (no header stamp)" if by_receive else "",
+        f"header.stamp where set, else receive time, for {', '.join(mixed)}" if mixed else "") if text))
     return out, notes
 
 
-def load(path: str | Path, model: ValveModel, *, rate_hz: float | None = None) -> Recording:
-    """Read a CSV or rosbag2 recording and put it on the model's tick grid."""
+#: suffixes read as CAN logs by :func:`load` (python-can's formats; ``.gz`` of each too). ``.csv`` is the
+#: ``simulate`` CSV here, not python-can's CSV log
+CAN_LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".mf4")
+
+
+def is_can_log(path: str | Path) -> bool:
+    """True if :func:`load` reads ``path`` as a CAN log (by its suffix)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".gz" and len(path.suffixes) >= 2:
+        suffix = path.suffixes[-2].lower()
+    return suffix in CAN_LOG_SUFFIXES
+
+
+def _columns_canlog(path: Path, model: ValveModel, *, mapping: str | Path | None = None,
+                    namespace: str | None = None) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], list[str]]:
+    """``{signal: (times, values)}`` of one valve instance in a CAN log, decoded with the DBC.
+
+    The instance is ``namespace`` of the bridge mapping, else the one instance
+    of ``model``'s valve whose frames are in the log. Its command frame gives
+    the inputs (held from each frame's time stamp on, as the valve node holds
+    a command), its status frame(s) the outputs at their time stamps. Each
+    frame is checked as the bridge checks it (:class:`FrameDecoder`: length,
+    CRC, counter, ranges): frames with a bad CRC, a wrong length, a repeated
+    counter (a stale sender) or a value outside the DBC's range are dropped;
+    after a counter jump (frames lost by the logger or the bus) the frame's
+    values are kept. Status frames with ``Stale`` = 1 (no fresh valve output)
+    give no output values; frames with ``Fault`` = 1 (the valve ran on its
+    fail-safe command, not on the logged one) are counted in the notes.
+    """
+    from ..can import e2e
+    from ..can.dbc import FAULT, STALE, DbcError
+    from ..can.frames import FrameDecoder
+    from ..can.logs import LogFileError, read_log
+    from ..can.mapping import InstanceConfig, MappingError
+    from ..can.mapping import load as load_mapping
+
+    try:
+        config = load_mapping(mapping)
+        frames = read_log(path)
+    except (LogFileError, MappingError, DbcError, OSError) as exc:
+        raise GapInputError(f"{path}: {exc}") from None
+    present = {(m.arbitration_id, m.is_extended_id) for m in frames if not m.is_error_frame}
+
+    def keys(inst: InstanceConfig) -> list[tuple[int, bool]]:
+        return [(f.frame_id, f.is_extended) for f in [inst.command, *inst.statuses]]
+
+    if namespace is not None:
+        try:
+            inst = config.instance(namespace)
+        except MappingError as exc:
+            raise GapInputError(f"{path}: {exc}") from None
+        if inst.valve != model.name:
+            raise GapInputError(f"{path}: instance {inst.namespace} is a {inst.valve}, not a {model.name}")
+    else:
+        mine = [i for i in config.instances if i.valve == model.name]
+        if not mine:
+            raise GapInputError(f"{path}: the CAN mapping has no {model.name} instance")
+        found = [i for i in mine if any(k in present for k in keys(i))]
+        if len(found) > 1:
+            raise GapInputError(f"{path}: frames of several {model.name} instances "
+                                f"({', '.join(i.namespace for i in found)}); choose one (namespace)")
+        if not found:
+            want = ", ".join(f"{i.namespace}: {i.command.label} {i.command.name}, "
+                             + ", ".join(f"{f.label} {f.name}" for f in i.statuses) for i in mine)
+            raise GapInputError(f"{path}: no frame of a {model.name} in the log ({len(frames)} frames); "
+                                f"expected {want}")
+        inst = found[0]
+    decoders = {(f.frame_id, f.is_extended): (role, FrameDecoder(f))
+                for role, f in [("command", inst.command)] + [("status", s) for s in inst.statuses]}
+    series: dict[str, tuple[list[float], list[float]]] = {}
+    dropped: dict[str, int] = {}
+    lost = stale = fault = used = 0
+    for msg in sorted(frames, key=lambda m: m.timestamp):
+        entry = decoders.get((msg.arbitration_id, msg.is_extended_id))
+        if entry is None or msg.is_error_frame:
+            continue
+        role, decoder = entry
+        values, reason = decoder.decode(msg.data, is_fd=msg.is_fd, is_remote=msg.is_remote_frame)
+        if reason == e2e.COUNTER_JUMP:  # frames were lost before this one; its data are fresh and intact
+            lost += 1
+            decoder.reset()
+            values, reason = decoder.decode(msg.data, is_fd=msg.is_fd, is_remote=msg.is_remote_frame)
+        if values is None:
+            dropped[f"{role} {reason}"] = dropped.get(f"{role} {reason}", 0) + 1
+            continue
+        used += 1
+        if values.pop(FAULT, 0.0):
+            fault += 1
+        if values.pop(STALE, 0.0):
+            stale += 1
+            continue
+        for topic, value in values.items():
+            ts, vs = series.setdefault(topic, ([], []))
+            ts.append(float(msg.timestamp))
+            vs.append(float(value))
+    if not series:
+        why = ", ".join(f"{v} {k}" for k, v in dropped.items())
+        raise GapInputError(f"{path}: no usable {inst.namespace} frame ({why})")
+    t0 = min(ts[0] for ts, _ in series.values())
+    out = {}
+    for name, (ts, vs) in series.items():
+        t = np.asarray(ts) - t0
+        v = np.asarray(vs)
+        keep = np.concatenate([[True], np.diff(t) > 0])  # same stamp twice: keep the first
+        out[name] = (t[keep], v[keep])
+    notes = [f"CAN log: {used} frames of {inst.namespace} ({inst.command.label} {inst.command.name}, "
+             + ", ".join(f"{f.label} {f.name}" for f in inst.statuses) + f") decoded with {config.dbc_path.name}"]
+    if dropped:
+        notes.append("CAN frames dropped: " + ", ".join(f"{v} {k}" for k, v in sorted(dropped.items())))
+    if lost:
+        notes.append(f"CAN counter jumps (frames lost before): {lost}")
+    if stale:
+        notes.append(f"CAN status frames with Stale = 1 (no output values taken): {stale}")
+    if fault:
+        notes.append(f"CAN frames with Fault = 1 (the valve ran on its fail-safe command): {fault}")
+    return out, notes
+
+
+def load(path: str | Path, model: ValveModel, *, rate_hz: float | None = None,
+         can_mapping: str | Path | None = None, can_namespace: str | None = None) -> Recording:
+    """Read a CSV, rosbag2 or CAN log recording and put it on the model's tick grid.
+
+    ``can_mapping`` (default: the shipped ``config/can_bridge.yaml``, with its
+    DBC) and ``can_namespace`` (the valve instance; default: the one of
+    ``model``'s valve whose frames are in the log) apply to CAN logs only.
+    """
     path = Path(path)
     if not path.exists():
         raise GapInputError(f"{path}: no such file or directory")
     if path.is_dir() or path.suffix in (".mcap", ".db3"):
         columns, notes = _columns_rosbag(path, model)
+    elif is_can_log(path):
+        columns, notes = _columns_canlog(path, model, mapping=can_mapping, namespace=can_namespace)
     else:
         columns, notes = _columns_csv(path, model)
     return to_grid(path.name, columns, model, rate_hz=rate_hz, notes=notes)
