@@ -19,14 +19,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "gap",
         help="diagnose the sim-to-real gap of a measured trace (or: gap benchmark)",
         description="Replay the measured inputs of TRAIN (CSV in the simulate format with the measured outputs under "
-        "the output names, or a rosbag2 MCAP/sqlite3 recording of the valve's topics) through the model, locate "
+        "the output names, a rosbag2 MCAP/sqlite3 recording of the valve's topics, or a CAN log (candump -L .log, "
+        ".asc, .blf) decoded with the DBC) through the model, locate "
         "where the model departs (outputs, operating regimes, time windows, frequency bands), fit every candidate "
         "unmodelled effect on training data and score it on held-out data, and give an honest verdict. "
         "'valve-emulators gap benchmark' runs the blind benchmark instead.",
     )
     add_model_arguments(p)
     p.add_argument("train", nargs="?", metavar="TRAIN",
-                   help="training trace (.csv, .mcap, .db3 or a rosbag2 directory)")
+                   help="training trace (.csv, .mcap, .db3, a rosbag2 directory, or a CAN log .log/.asc/.blf)")
     p.add_argument("--heldout", metavar="HELDOUT", help="held-out trace (default: split TRAIN into contiguous blocks)")
     p.add_argument("--effects", metavar="A,B", help="candidate effect ids (default: the whole catalogue)")
     p.add_argument("--json", metavar="OUT.json", help="write the result as JSON (schema in docs/gap.md)")
@@ -40,10 +41,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     # benchmark options
     p.add_argument("--valve", dest="bench_valves", action="append", default=None,
                    help="benchmark: valve to generate cases for (repeatable; default every registered valve)")
-    p.add_argument("--cases", type=int, default=12, help="benchmark: cases per valve (default 12)")
+    p.add_argument("--cases", type=int, default=None,
+                   help="benchmark: cases per valve (default 12; 24 with --perturbed)")
     p.add_argument("--seed", type=int, default=0, help="benchmark: random seed (default 0)")
     p.add_argument("--outside", type=int, default=0,
                    help="benchmark: extra cases per valve whose truth is an effect outside the catalogue")
+    p.add_argument("--perturbed", action="store_true",
+                   help="benchmark: truths that are not the model (every parameter and regularisation drawn, "
+                        "stepped finer, starting mid-history; 0, 1 or 2 effects or one outside the catalogue)")
+    p.add_argument("--can-mapping", metavar="BRIDGE.yaml",
+                   help="CAN log input: the bridge mapping (and its DBC) to decode it with (default: the shipped one)")
+    p.add_argument("--can-namespace", metavar="NS",
+                   help="CAN log input: the valve instance (default: the one of this valve type in the log)")
     p.set_defaults(func=run)
 
 
@@ -66,8 +75,9 @@ def run(args: argparse.Namespace) -> int:
     if not 0.1 <= args.train_fraction <= 0.9:
         return fail("--train-fraction must be between 0.1 and 0.9")
     try:
-        train = load(args.train, model)
-        heldout = load(args.heldout, model) if args.heldout else None
+        can = {"can_mapping": args.can_mapping, "can_namespace": args.can_namespace}
+        train = load(args.train, model, **can)
+        heldout = load(args.heldout, model, **can) if args.heldout else None
         diag = Diagnosis(model, effects, n_jobs=max(1, args.jobs), fit_budget_s=args.budget, pairs=not args.no_pairs,
                          train_fraction=args.train_fraction, progress=not args.quiet).fit(train, heldout)
     except GapInputError as exc:
@@ -109,11 +119,21 @@ def _benchmark(args: argparse.Namespace) -> int:
     unknown = [v for v in valves if v not in VALVES]
     if unknown:
         return fail(f"unknown valve(s) {', '.join(unknown)}; valid: {', '.join(sorted(VALVES))}")
-    if args.cases < 1:
+    n_cases = args.cases if args.cases is not None else (24 if args.perturbed else 12)
+    if n_cases < 1:
         return fail("--cases must be at least 1")
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
-    res = benchmark.run(valves, args.cases, args.seed, n_jobs=max(1, args.jobs), outside=max(0, args.outside), log=log)
-    print(f"valve-emulators gap benchmark {' '.join('--valve ' + v for v in valves)} --cases {args.cases} "
+    if args.perturbed:
+        if args.outside:
+            return fail("--outside is for the default benchmark; --perturbed has its own out-of-catalogue cases")
+        pres = benchmark.run_perturbed(valves, n_cases, args.seed, n_jobs=max(1, args.jobs), log=log)
+        print(f"valve-emulators gap benchmark --perturbed {' '.join('--valve ' + v for v in valves)} "
+              f"--cases {n_cases} --seed {args.seed}")
+        print()
+        print(pres.table())
+        return 0
+    res = benchmark.run(valves, n_cases, args.seed, n_jobs=max(1, args.jobs), outside=max(0, args.outside), log=log)
+    print(f"valve-emulators gap benchmark {' '.join('--valve ' + v for v in valves)} --cases {n_cases} "
           f"--seed {args.seed}" + (f" --outside {args.outside}" if args.outside else ""))
     print()
     print(res.table())

@@ -38,6 +38,8 @@ from .data import Recording, noise_floor
 from .diagnosis import Diagnosis
 from .effects import CATALOGUE, Effect, EffectContext, EffectParameter, InputDelay, ParameterEffect
 from .replay import replay
+from .truths import Perturbation, at_node_rate, finer
+from .truths import draw as draw_perturbation
 
 #: measurement noise, standard deviation as a fraction of the output's range
 NOISE_FRACTION = 1.0e-3
@@ -685,3 +687,351 @@ def run(valves: Sequence[str] | None = None, n_cases: int = 12, seed: int = 0, *
                 f"{'not scored' if 'undetectable' in case.truth.label else ('ok' if r.correct else 'MISS')} "
                 f"({r.seconds:.1f} s)")
     return BenchmarkResult(results)
+
+
+# ---------------------------------------------------------------------------
+# the perturbed benchmark (``--perturbed``): truths that are not the model
+# ---------------------------------------------------------------------------
+#: the kinds of truth, cycled per block of 8 cases: 2 parameter-error-only, 3 single effects,
+#: 2 pairs of effects, 1 effect outside the catalogue (24 cases = 6 / 9 / 6 / 3)
+PERTURBED_CYCLE = ("parameters", "single", "pair", "single", "outside", "parameters", "single", "pair")
+#: the label of a truth that is parameter error only (no effect)
+PARAMETERS_ONLY = "parameters_only"
+#: verdict statuses that name no missing physics (``parameter_error``: a calibration closes the gap)
+NO_MISSING_PHYSICS = ("no_significant_gap", "parameter_error")
+#: share of each trace that the lead-in's tail takes (the trace starts mid-history)
+LEAD_TAIL = (0.1, 0.25)
+
+
+@dataclass
+class PerturbedTruth:
+    """A perturbed case's truth: the perturbation, and 0, 1 or 2 effects (or one outside the catalogue)."""
+
+    kind: str  # "parameters" | "single" | "pair" | "outside"
+    perturbation: Perturbation
+    effects: list[tuple[Effect, dict[str, float]]]
+    label: str
+    undetectable: bool = False
+    lead_in_s: dict[str, float] = field(default_factory=dict)  # trace -> seconds replayed before the file starts
+
+    @property
+    def ids(self) -> list[str]:
+        return [e.id for e, _ in self.effects]
+
+
+@dataclass
+class PerturbedCase:
+    valve: str
+    index: int
+    truth: PerturbedTruth
+    train: Recording
+    heldout: Recording
+
+
+def simulate_effects(model: ValveModel, effects: Sequence[tuple[Effect, Mapping[str, float]]], inputs: np.ndarray,
+                     rate_hz: float, measured: Sequence[str], ranges: dict[str, float],
+                     references: dict[str, float], *, substeps: int = 1) -> np.ndarray:
+    """True outputs (no noise, before quantisation) at the node ticks, the effects composed by their definitions.
+
+    All effects' physics (``augment_model``) on one model, their input
+    transforms in turn, the one input-event effect (a delay, exact), the
+    output transforms in turn; quantisation is left to the caller (it acts
+    after the noise). ``substeps`` > 1 steps the model that many times finer
+    than ``rate_hz`` (inputs held per node tick) and samples the outputs at
+    the node ticks.
+    """
+    m = max(1, int(substeps))
+    u = finer(inputs, m) if m > 1 else np.asarray(inputs, dtype=np.float64)
+    rate = rate_hz * m
+    effs = [(InputDelay(signal=e.signal, inputs=e.inputs, exact=True) if isinstance(e, InputDelay) else e, v)
+            for e, v in effects]
+    mdl = model
+    for e, v in effs:
+        mdl = e.augment_model(mdl, v)
+    ctx = EffectContext(mdl, rate, u, 0.0, ranges, references, list(measured))
+    for e, v in effs:
+        u = e.transform_inputs(v, u, ctx)
+    events = None
+    for e, v in effs:
+        ev = e.input_events(v, u, ctx)
+        if ev is not None:
+            if events is not None:
+                raise ValueError("two effects with input events cannot be composed")
+            events = ev
+    every = max(1, int(round(STATE_EVERY_S * rate)))
+    y = replay(mdl, rate, u, events=events, record_every=every).outputs
+    for e, v in effs:
+        if type(e).transform_outputs is not Effect.transform_outputs and e.id != "sensor_quantization":
+            y = e.transform_outputs(v, y, ctx)
+    return at_node_rate(y, m, len(inputs)) if m > 1 else y
+
+
+def _lead_cut(model: ValveModel, lead: np.ndarray, n_main: int, rng: np.random.Generator) -> int:
+    """Where the file starts in the lead-in: its tail is LEAD_TAIL of the trace, preferably with the command applied."""
+    ex = excitation_for(model)
+    j = model.input_names().index(ex.command)
+    n = len(lead)
+    lo = max(1, n - int(LEAD_TAIL[1] * n_main))
+    hi = max(lo + 1, n - int(LEAD_TAIL[0] * n_main))
+    idx = np.arange(lo, min(hi, n - 1))
+    applied = idx[lead[idx, j] != ex.low]
+    pool = applied if applied.size else idx
+    return int(rng.choice(pool)) if pool.size else n // 2
+
+
+def _pick_effects(kind: str, effs: Sequence[Effect], outside: Sequence[Effect], counter: int,
+                  rng: np.random.Generator) -> list[Effect]:
+    if kind == "parameters":
+        return []
+    if kind == "outside":
+        return [outside[counter % len(outside)]]
+    if kind == "single":
+        return [effs[int(rng.integers(len(effs)))]]
+    for _ in range(50):  # a pair: two different effects, at most one with input events (a delay)
+        a, b = (effs[i] for i in rng.choice(len(effs), 2, replace=False))
+        if not (isinstance(a, InputDelay) and isinstance(b, InputDelay)):
+            return sorted([a, b], key=lambda e: e.id)
+    raise RuntimeError("no composable pair of effects")
+
+
+def make_perturbed_case(model: ValveModel, index: int, kind: str, effects: Sequence[Effect],
+                        rng: np.random.Generator) -> PerturbedCase:
+    """One case of the perturbed benchmark (module doc of :mod:`.truths`): a truth that is not ``model``.
+
+    The truth's model is ``model`` with every physical parameter and
+    regularisation constant drawn (:func:`.truths.draw`), stepped
+    ``substeps`` times finer than the node rate; each trace is a lead-in
+    (a training-kind excitation) replayed and cut off, then the excitation:
+    the file starts with the valve in whatever state the lead-in left. Then
+    ``effects`` (0, 1 or 2 from the catalogue, or one outside it) with
+    parameters drawn in their benchmark ranges; each must move the output by
+    :data:`VISIBLE` over the perturbed truth without it (checked at the node
+    rate, :data:`DRAWS` draws), else the case is marked undetectable (not
+    scored). Noise as in :func:`make_case`.
+    """
+    ex = excitation_for(model)
+    rate = model.default_rate_hz
+    measured = list(ex.measured or (model.output_names()[0],))
+    cols = [model.output_names().index(s) for s in measured]
+    pert, true_model = draw_perturbation(model, rng)
+    full: dict[str, np.ndarray] = {}
+    cut: dict[str, int] = {}
+    for name in ("train", "heldout"):
+        lead = excitation_inputs(model, "train", rng)
+        main = excitation_inputs(model, name, rng)
+        cut[name] = _lead_cut(model, lead, len(main), rng)
+        full[name] = np.vstack([lead, main])
+    base = {nm: replay(true_model, rate, u, record_every=max(1, int(round(STATE_EVERY_S * rate)))).outputs
+            for nm, u in full.items()}
+    ranges = {s: float(np.ptp(base["train"][cut["train"]:, c])) or 1.0 for s, c in zip(measured, cols)}
+    rest = true_model.rest_state(true_model.default_inputs())
+    from ..stepper import FixedRateStepper
+
+    y_rest = FixedRateStepper(true_model, rate, state=rest, inputs=true_model.default_inputs(),
+                              rest_state=rest).outputs()
+    refs = {n: float(y_rest[i]) for i, n in enumerate(model.output_names())}
+    ctx = EffectContext(true_model, rate, full["train"][cut["train"]:], 0.0, ranges, refs, measured)
+    chosen: list[tuple[Effect, dict[str, float]]] = []
+    undetectable = False
+    for eff in effects:
+        if eff.per_output and eff.signal is None:
+            eff = type(eff)(signal=measured[0])
+        for _attempt in range(DRAWS):
+            vals = _draw(eff, ctx, rng)
+            seen = {}
+            for nm, u in full.items():
+                y = simulate_effects(true_model, [(eff, vals)], u, rate, measured, ranges, refs)
+                if eff.id == "sensor_quantization":
+                    y = eff.transform_outputs(vals, y, ctx)
+                seen[nm] = y
+            visible = max(float(np.sqrt(np.mean((seen[nm][cut[nm]:, c] - base[nm][cut[nm]:, c]) ** 2))) / ranges[s]
+                          for nm in seen for s, c in zip(measured, cols))
+            if visible >= VISIBLE:
+                break
+        else:
+            undetectable = True
+        chosen.append((eff, vals))
+    if kind == "parameters":
+        label = PARAMETERS_ONLY
+    elif kind == "outside":
+        label = f"outside:{chosen[0][0].id}"
+    else:
+        label = "+".join(e.id for e, _ in chosen)
+    if undetectable:
+        label += " (undetectable)"
+    truth = PerturbedTruth(kind, pert, chosen, label, undetectable,
+                           {nm: cut[nm] / rate for nm in full})
+    recs = []
+    quant = [(e, v) for e, v in chosen if e.id == "sensor_quantization"]
+    for name, u in full.items():
+        y = simulate_effects(true_model, chosen, u, rate, measured, ranges, refs, substeps=pert.substeps)
+        c0 = cut[name]
+        y, u_file = y[c0:], u[c0:]
+        t = np.arange(len(u_file)) / rate
+        meas = {}
+        noise = {}
+        for s, c in zip(measured, cols):
+            v = y[:, c] + rng.normal(0.0, NOISE_FRACTION * ranges[s], len(t))
+            for e, vals in quant:
+                if e.signal not in (None, s):
+                    continue
+                q = vals["step"]
+                v = refs[s] + q * np.round((v - refs[s]) / q)
+            meas[s] = v
+            noise[s] = noise_floor(v)
+        recs.append(Recording(f"perturbed{index}_{name}", rate, t, u_file, meas, noise,
+                              [f"perturbed benchmark case {index}"]))
+    return PerturbedCase(model.name, index, truth, recs[0], recs[1])
+
+
+def perturbed_cases(valve: str, n: int, seed: int) -> list[PerturbedCase]:
+    """``n`` perturbed cases of ``valve``; the kind of truth cycles through :data:`PERTURBED_CYCLE`."""
+    model = create(valve)
+    effs = effects_for(model)
+    outside = OUTSIDE.get(valve, ())
+    out = []
+    n_outside = 0
+    for i in range(n):
+        kind = PERTURBED_CYCLE[i % len(PERTURBED_CYCLE)]
+        if kind == "outside" and not outside:
+            kind = "single"
+        rng = np.random.default_rng([seed, 7919, i])
+        chosen = _pick_effects(kind, effs, outside, n_outside, rng)
+        n_outside += kind == "outside"
+        out.append(make_perturbed_case(model, i, kind, chosen, rng))
+    return out
+
+
+def named_effects(verdict: Mapping) -> list[str]:
+    """The effect ids a verdict attributes the gap to (none for every status that names none)."""
+    eff = verdict.get("effect")
+    if eff is None:
+        return []
+    return [str(e) for e in eff] if isinstance(eff, (list, tuple)) else [str(eff)]
+
+
+def score_perturbed(truth: PerturbedTruth, verdict: Mapping) -> dict[str, bool | None]:
+    """How a verdict fares on a perturbed truth (None: the measure does not apply to this kind).
+
+    * parameter error only: ``no_effect_named`` (any verdict that names no
+      effect: ``parameter_error``, ``no_significant_gap``, ``unexplained``) and
+      ``correct`` (``parameter_error`` or ``no_significant_gap``: "no missing
+      physics"); naming an effect is a false attribution;
+    * one effect: ``top1`` (the verdict is exactly it), ``named`` (it is in the verdict);
+    * two effects: ``both_named``, ``one_named``;
+    * outside the catalogue: ``honest`` (``unexplained`` or low confidence).
+    """
+    named = named_effects(verdict)
+    status = verdict.get("status")
+    out: dict[str, bool | None] = {"no_effect_named": None, "correct": None, "top1": None, "named": None,
+                                   "both_named": None, "one_named": None, "honest": None}
+    if truth.kind == "parameters":
+        out["no_effect_named"] = not named
+        out["correct"] = not named and status in NO_MISSING_PHYSICS
+    elif truth.kind == "single":
+        out["top1"] = named == truth.ids
+        out["named"] = truth.ids[0] in named
+        out["correct"] = out["top1"]
+    elif truth.kind == "pair":
+        hit = len(set(truth.ids) & set(named))
+        out["both_named"] = hit == 2
+        out["one_named"] = hit >= 1
+        out["correct"] = out["both_named"]
+    else:
+        out["honest"] = status == "unexplained" or verdict.get("confidence") == "low"
+        out["correct"] = out["honest"]
+    return out
+
+
+@dataclass
+class PerturbedResult:
+    case: PerturbedCase
+    status: str
+    predicted: str
+    confidence: str | None
+    heldout_reduction: float | None
+    seconds: float
+    scores: dict[str, bool | None]
+    worst_regime: str | None = None
+
+
+def run_perturbed_case(case: PerturbedCase, *, n_jobs: int = 2, fit_budget_s: float = 8.0) -> PerturbedResult:
+    model = create(case.valve)
+    t0 = time.perf_counter()
+    diag = Diagnosis(model, n_jobs=n_jobs, fit_budget_s=fit_budget_s).fit(case.train, case.heldout)
+    v = diag.verdict_.to_dict()
+    named = named_effects(v)
+    pred = "none" if v["status"] == "no_significant_gap" else ("+".join(sorted(named)) if named else v["status"])
+    regimes = [r for r in diag.localization_ if r["kind"] == "regime"]
+    worst = max(regimes, key=lambda r: r["share"])["regime"] if regimes else None
+    return PerturbedResult(case, v["status"], pred, v.get("confidence"), v.get("heldout_reduction"),
+                           time.perf_counter() - t0, score_perturbed(case.truth, v), worst)
+
+
+def _share(rs: Sequence[PerturbedResult], key: str) -> str:
+    vals = [r.scores[key] for r in rs if r.scores[key] is not None]
+    return f"{sum(bool(x) for x in vals)}/{len(vals)} = {sum(bool(x) for x in vals) / len(vals):.1%}" if vals else "n/a"
+
+
+@dataclass
+class PerturbedBenchmarkResult:
+    results: list[PerturbedResult]
+
+    def scored(self) -> list[PerturbedResult]:
+        return [r for r in self.results if not r.case.truth.undetectable]
+
+    def table(self) -> str:
+        """Markdown confusion table (rows: truth, columns: verdict) and the summary against the goals."""
+        rows = sorted({r.case.truth.label for r in self.results})
+        cols = sorted({r.predicted for r in self.results} | {"none", "unexplained"})
+        counts = Counter((r.case.truth.label, r.predicted) for r in self.results)
+        lines = ["| truth \\ verdict | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+        for t in rows:
+            lines.append(f"| {t} | " + " | ".join(str(counts.get((t, c), 0) or ".") for c in cols) + " |")
+        lines.append("")
+        lines.extend(f"- {k}: {v}" for k, v in self.summary().items())
+        return "\n".join(lines)
+
+    def summary(self) -> dict[str, str | int]:
+        s = self.scored()
+        by = {k: [r for r in s if r.case.truth.kind == k] for k in ("parameters", "single", "pair", "outside")}
+        red = [r.heldout_reduction for r in by["single"] + by["pair"]
+               if r.scores["correct"] and r.heldout_reduction is not None]
+        out: dict[str, str | int] = {
+            "cases": len(self.results),
+            "undetectable truths (not scored)": len(self.results) - len(s),
+            "single effect: top-1 (goal >= 90 %)": _share(by["single"], "top1"),
+            "single effect: named, alone or in a pair": _share(by["single"], "named"),
+            "two effects: both named (goal >= 70 %)": _share(by["pair"], "both_named"),
+            "two effects: at least one named": _share(by["pair"], "one_named"),
+            "parameter error only: no effect named (goal >= 95 %)": _share(by["parameters"], "no_effect_named"),
+            "parameter error only: parameter_error or no_significant_gap": _share(by["parameters"], "correct"),
+            "out of catalogue: unexplained or low confidence (goal >= 90 %)": _share(by["outside"], "honest"),
+            "out of catalogue: located (largest regime share where it acts)": (
+                f"{sum(r.worst_regime in getattr(r.case.truth.effects[0][0], 'regimes', ()) for r in by['outside'])}"
+                f"/{len(by['outside'])}" if by["outside"] else "n/a"),
+            "median held-out reduction (correct effect verdicts, vs the shipped model)":
+                f"{statistics.median(red):.1%}" if red else "n/a",
+            "median seconds per case (diagnosis)": f"{statistics.median([r.seconds for r in self.results]):.1f}",
+        }
+        return out
+
+
+def run_perturbed(valves: Sequence[str] | None = None, n_cases: int = 24, seed: int = 0, *, n_jobs: int = 2,
+                  log: Callable[[str], None] | None = None) -> PerturbedBenchmarkResult:
+    """Run the perturbed benchmark (``valve-emulators gap benchmark --perturbed``)."""
+    log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+    results = []
+    for valve in valves or sorted(VALVES):
+        for case in perturbed_cases(valve, n_cases, seed):
+            r = run_perturbed_case(case, n_jobs=n_jobs)
+            results.append(r)
+            tr = case.truth
+            vals = "; ".join(f"{e.id}: " + ", ".join(f"{k}={x:.3g}" for k, x in v.items()) for e, v in tr.effects)
+            red = f"{r.heldout_reduction:.0%}" if r.heldout_reduction is not None else "-"
+            verdict = ("not scored" if tr.undetectable else ("ok" if r.scores["correct"] else "MISS"))
+            log(f"{valve} case {case.index:3d} [{tr.kind}, sigma {tr.perturbation.sigma:.0%}, "
+                f"x{tr.perturbation.substeps} finer]: truth {tr.label}({vals}) -> {r.predicted} "
+                f"[{r.status}, {r.confidence or '-'}] reduction {red} regime {r.worst_regime} {verdict} "
+                f"({r.seconds:.1f} s)")
+    return PerturbedBenchmarkResult(results)
