@@ -164,3 +164,32 @@ def test_a_bag_is_timed_by_header_stamps_where_messages_have_them(tmp_path):
     # timed by the receive stamps the pressure would lag by the latency: 4-7 ms of a 0.8 Hz cosine
     lagged = np.interp(trace["time"][k] - latency[k], trace["time"], trace["delivery_pressure"])
     assert np.max(np.abs(lagged - trace["delivery_pressure"][k])) > 1e3  # Pa: the check above can fail
+
+
+def test_a_can_log_of_a_benchmark_case_is_diagnosed_through_the_command(tmp_path):
+    """A brake-valve case with a sensor offset, logged as the bridge sends it, read by ``gap`` from the .blf."""
+    import json
+
+    from valve_emulators.cli import main
+    from valve_emulators.gap import benchmark
+    from valve_emulators.gap.effects import catalogue
+
+    model = create("brake_valve")
+    case = benchmark.make_case(model, 0, catalogue(["sensor_offset"])[0], np.random.default_rng(41))
+    rec = case.train
+    trace = {"time": rec.time, "delivery_pressure": rec.measured["delivery_pressure"],
+             "delivery_flow": np.zeros(len(rec))}
+    for j, name in enumerate(model.input_names()):
+        trace[name] = rec.inputs[:, j]
+    path = tmp_path / "rig.blf"
+    write_log(path, _frames(trace))
+    out = tmp_path / "gap.json"
+    assert main(["gap", "brake_valve", str(path), "--json", str(out), "--effects", "sensor_offset,sensor_gain",
+                 "--can-namespace", "/brake_valve", "--quiet"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["verdict"]["effect"] == "sensor_offset", doc["verdict"]["reason"]
+    notes = [n for ns in doc["data"]["notes"].values() for n in ns]
+    assert any("CAN log" in n for n in notes)
+    # the status frame's delivery flow was sent as a constant 0 (not measured): left out, not scored as a gap
+    assert any("constant status signal(s) not scored" in n and "delivery_flow" in n for n in notes)
+    assert doc["data"]["signals"] == ["delivery_pressure"]

@@ -279,7 +279,9 @@ def _columns_canlog(path: Path, model: ValveModel, *, mapping: str | Path | None
     CRC, counter, ranges): frames with a bad CRC, a wrong length, a repeated
     counter (a stale sender) or a value outside the DBC's range are dropped;
     after a counter jump (frames lost by the logger or the bus) the frame's
-    values are kept. Status frames with ``Stale`` = 1 (no fresh valve output)
+    values are kept. An output that never changes in the log (a status
+    signal the bench does not measure, sent as a constant) is left out, unless
+    it is the only one. Status frames with ``Stale`` = 1 (no fresh valve output)
     give no output values; frames with ``Fault`` = 1 (the valve ran on its
     fail-safe command, not on the logged one) are counted in the notes.
     """
@@ -352,6 +354,15 @@ def _columns_canlog(path: Path, model: ValveModel, *, mapping: str | Path | None
     if not series:
         why = ", ".join(f"{v} {k}" for k, v in dropped.items())
         raise GapInputError(f"{path}: no usable {inst.namespace} frame ({why})")
+    # a status signal that never changes is a frame-layout placeholder, not a measurement (its range
+    # would be 0); left out. Inputs are kept (a constant supply pressure is a measured input)
+    outputs = set(model.output_names())
+    constant = sorted(k for k, (_, vs) in series.items() if k in outputs and min(vs) == max(vs))
+    if constant and len(constant) < len([k for k in series if k in outputs]):
+        for k in constant:
+            del series[k]
+    else:
+        constant = []
     t0 = min(ts[0] for ts, _ in series.values())
     out = {}
     for name, (ts, vs) in series.items():
@@ -361,6 +372,8 @@ def _columns_canlog(path: Path, model: ValveModel, *, mapping: str | Path | None
         out[name] = (t[keep], v[keep])
     notes = [f"CAN log: {used} frames of {inst.namespace} ({inst.command.label} {inst.command.name}, "
              + ", ".join(f"{f.label} {f.name}" for f in inst.statuses) + f") decoded with {config.dbc_path.name}"]
+    if constant:
+        notes.append(f"constant status signal(s) not scored (never change in the log): {', '.join(constant)}")
     if dropped:
         notes.append("CAN frames dropped: " + ", ".join(f"{v} {k}" for k, v in sorted(dropped.items())))
     if lost:
