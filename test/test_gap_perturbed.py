@@ -122,3 +122,14 @@ def test_a_fixed_seed_subset_runs_and_is_scored_against_the_goals():
     assert "single effect: top-1 (goal >= 90 %)" in summary
     assert "parameter error only: no effect named (goal >= 95 %)" in summary
     assert res.table().startswith("| truth \\ verdict |")
+
+
+def test_the_command_line_switch_runs_the_perturbed_benchmark(capsys):
+    from valve_emulators.cli import main
+
+    assert main(["gap", "benchmark", "--perturbed", "--valve", "servo_valve", "--cases", "1", "--seed", "3",
+                 "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("valve-emulators gap benchmark --perturbed --valve servo_valve --cases 1 --seed 3")
+    assert "| parameters_only |" in out and "parameter error only: no effect named" in out
+    assert main(["gap", "benchmark", "--perturbed", "--outside", "2", "--quiet"]) == 2

@@ -17,6 +17,13 @@ one from the command signal's declared range. Out-of-catalogue truths
 (:data:`OUTSIDE`) check that an effect the catalogue does not hold gives
 ``unexplained`` (or a low-confidence nearest family), never a confident
 wrong answer.
+
+That benchmark's truth is the diagnosed model itself (the inverse crime).
+The perturbed benchmark (:func:`run_perturbed`, ``--perturbed``) draws truths
+that are not: every physical parameter and regularisation constant drawn,
+stepped finer, traces starting mid-history (:mod:`.truths`), then no effect
+(parameter error only), one or two catalogue effects, or one outside the
+catalogue; :func:`score_perturbed` scores each kind against its goal.
 """
 
 from __future__ import annotations
@@ -953,6 +960,9 @@ class PerturbedResult:
     seconds: float
     scores: dict[str, bool | None]
     worst_regime: str | None = None
+    #: the shipped model's held-out excess gap (fraction of range) and its RMS / noise floor
+    baseline_excess_gap: float | None = None
+    baseline_noise_ratio: float | None = None
 
 
 def run_perturbed_case(case: PerturbedCase, *, n_jobs: int = 2, fit_budget_s: float = 8.0) -> PerturbedResult:
@@ -964,8 +974,12 @@ def run_perturbed_case(case: PerturbedCase, *, n_jobs: int = 2, fit_budget_s: fl
     pred = "none" if v["status"] == "no_significant_gap" else ("+".join(sorted(named)) if named else v["status"])
     regimes = [r for r in diag.localization_ if r["kind"] == "regime"]
     worst = max(regimes, key=lambda r: r["share"])["regime"] if regimes else None
+    seconds = time.perf_counter() - t0
+    base = diag.to_dict()["baseline"]
+    sigs = base["heldout"]["signals"]
+    ratio = max((s["rms"] / s["noise"] for s in sigs if s.get("noise")), default=None)
     return PerturbedResult(case, v["status"], pred, v.get("confidence"), v.get("heldout_reduction"),
-                           time.perf_counter() - t0, score_perturbed(case.truth, v), worst)
+                           seconds, score_perturbed(case.truth, v), worst, base.get("excess_gap"), ratio)
 
 
 def _share(rs: Sequence[PerturbedResult], key: str) -> str:
@@ -1014,6 +1028,12 @@ class PerturbedBenchmarkResult:
                 f"{statistics.median(red):.1%}" if red else "n/a",
             "median seconds per case (diagnosis)": f"{statistics.median([r.seconds for r in self.results]):.1f}",
         }
+        gaps = [r.baseline_excess_gap for r in by["parameters"] if r.baseline_excess_gap is not None]
+        ratios = [r.baseline_noise_ratio for r in by["parameters"] if r.baseline_noise_ratio is not None]
+        if gaps:
+            out["parameter error only: shipped model's held-out excess gap, median (range)"] = (
+                f"{statistics.median(gaps):.2%} ({min(gaps):.2%}-{max(gaps):.2%}) of the output range, "
+                f"{statistics.median(ratios):.0f} x the noise floor")
         return out
 
 
@@ -1029,9 +1049,11 @@ def run_perturbed(valves: Sequence[str] | None = None, n_cases: int = 24, seed: 
             tr = case.truth
             vals = "; ".join(f"{e.id}: " + ", ".join(f"{k}={x:.3g}" for k, x in v.items()) for e, v in tr.effects)
             red = f"{r.heldout_reduction:.0%}" if r.heldout_reduction is not None else "-"
+            base = f"{r.baseline_excess_gap:.2%}" if r.baseline_excess_gap is not None else "-"
             verdict = ("not scored" if tr.undetectable else ("ok" if r.scores["correct"] else "MISS"))
             log(f"{valve} case {case.index:3d} [{tr.kind}, sigma {tr.perturbation.sigma:.0%}, "
-                f"x{tr.perturbation.substeps} finer]: truth {tr.label}({vals}) -> {r.predicted} "
+                f"x{tr.perturbation.substeps} finer, shipped model's excess gap {base}]: truth {tr.label}({vals}) -> "
+                f"{r.predicted} "
                 f"[{r.status}, {r.confidence or '-'}] reduction {red} regime {r.worst_regime} {verdict} "
                 f"({r.seconds:.1f} s)")
     return PerturbedBenchmarkResult(results)
