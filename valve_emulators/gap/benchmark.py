@@ -1028,6 +1028,13 @@ class PerturbedBenchmarkResult:
                 f"{statistics.median(red):.1%}" if red else "n/a",
             "median seconds per case (diagnosis)": f"{statistics.median([r.seconds for r in self.results]):.1f}",
         }
+        valves = sorted({r.case.valve for r in s})
+        if len(valves) > 1:
+            for valve in valves:
+                mine = {k: [r for r in rs if r.case.valve == valve] for k, rs in by.items()}
+                out[f"{valve}: top-1 / both named / no effect named / honest"] = " / ".join(
+                    _share(mine[k], key) for k, key in (("single", "top1"), ("pair", "both_named"),
+                                                         ("parameters", "no_effect_named"), ("outside", "honest")))
         gaps = [r.baseline_excess_gap for r in by["parameters"] if r.baseline_excess_gap is not None]
         ratios = [r.baseline_noise_ratio for r in by["parameters"] if r.baseline_noise_ratio is not None]
         if gaps:
