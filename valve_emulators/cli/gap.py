@@ -49,6 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--perturbed", action="store_true",
                    help="benchmark: truths that are not the model (every parameter and regularisation drawn, "
                         "stepped finer, starting mid-history; 0, 1 or 2 effects or one outside the catalogue)")
+    p.add_argument("--sigma", metavar="LO,HI", default=None,
+                   help="benchmark --perturbed: range of the per-case log-normal parameter sigma (default 0.05,0.15)")
     p.add_argument("--can-mapping", metavar="BRIDGE.yaml",
                    help="CAN log input: the bridge mapping (and its DBC) to decode it with (default: the shipped one)")
     p.add_argument("--can-namespace", metavar="NS",
@@ -126,9 +128,20 @@ def _benchmark(args: argparse.Namespace) -> int:
     if args.perturbed:
         if args.outside:
             return fail("--outside is for the default benchmark; --perturbed has its own out-of-catalogue cases")
-        pres = benchmark.run_perturbed(valves, n_cases, args.seed, n_jobs=max(1, args.jobs), log=log)
+        from ..gap.truths import SIGMA
+
+        sigma = SIGMA
+        if args.sigma is not None:
+            try:
+                lo, hi = (float(x) for x in args.sigma.split(","))
+            except ValueError:
+                return fail(f"--sigma {args.sigma!r}: give LO,HI, e.g. 0.05,0.15")
+            if not 0.0 <= lo <= hi <= 1.0:
+                return fail(f"--sigma {args.sigma!r}: need 0 <= LO <= HI <= 1")
+            sigma = (lo, hi)
+        pres = benchmark.run_perturbed(valves, n_cases, args.seed, n_jobs=max(1, args.jobs), sigma=sigma, log=log)
         print(f"valve-emulators gap benchmark --perturbed {' '.join('--valve ' + v for v in valves)} "
-              f"--cases {n_cases} --seed {args.seed}")
+              f"--cases {n_cases} --seed {args.seed}" + (f" --sigma {args.sigma}" if args.sigma else ""))
         print()
         print(pres.table())
         return 0

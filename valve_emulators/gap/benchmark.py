@@ -45,7 +45,7 @@ from .data import Recording, noise_floor
 from .diagnosis import Diagnosis
 from .effects import CATALOGUE, Effect, EffectContext, EffectParameter, InputDelay, ParameterEffect
 from .replay import replay
-from .truths import Perturbation, at_node_rate, finer
+from .truths import SIGMA, Perturbation, at_node_rate, finer
 from .truths import draw as draw_perturbation
 
 #: measurement noise, standard deviation as a fraction of the output's range
@@ -802,7 +802,7 @@ def _pick_effects(kind: str, effs: Sequence[Effect], outside: Sequence[Effect], 
 
 
 def make_perturbed_case(model: ValveModel, index: int, kind: str, effects: Sequence[Effect],
-                        rng: np.random.Generator) -> PerturbedCase:
+                        rng: np.random.Generator, *, sigma: tuple[float, float] = SIGMA) -> PerturbedCase:
     """One case of the perturbed benchmark (module doc of :mod:`.truths`): a truth that is not ``model``.
 
     The truth's model is ``model`` with every physical parameter and
@@ -814,13 +814,14 @@ def make_perturbed_case(model: ValveModel, index: int, kind: str, effects: Seque
     parameters drawn in their benchmark ranges; each must move the output by
     :data:`VISIBLE` over the perturbed truth without it (checked at the node
     rate, :data:`DRAWS` draws), else the case is marked undetectable (not
-    scored). Noise as in :func:`make_case`.
+    scored). Noise as in :func:`make_case`. ``sigma``: the range of the
+    per-case log-normal sigma of the parameters.
     """
     ex = excitation_for(model)
     rate = model.default_rate_hz
     measured = list(ex.measured or (model.output_names()[0],))
     cols = [model.output_names().index(s) for s in measured]
-    pert, true_model = draw_perturbation(model, rng)
+    pert, true_model = draw_perturbation(model, rng, sigma=sigma)
     full: dict[str, np.ndarray] = {}
     cut: dict[str, int] = {}
     for name in ("train", "heldout"):
@@ -891,7 +892,7 @@ def make_perturbed_case(model: ValveModel, index: int, kind: str, effects: Seque
     return PerturbedCase(model.name, index, truth, recs[0], recs[1])
 
 
-def perturbed_cases(valve: str, n: int, seed: int) -> list[PerturbedCase]:
+def perturbed_cases(valve: str, n: int, seed: int, *, sigma: tuple[float, float] = SIGMA) -> list[PerturbedCase]:
     """``n`` perturbed cases of ``valve``; the kind of truth cycles through :data:`PERTURBED_CYCLE`."""
     model = create(valve)
     effs = effects_for(model)
@@ -905,7 +906,7 @@ def perturbed_cases(valve: str, n: int, seed: int) -> list[PerturbedCase]:
         rng = np.random.default_rng([seed, 7919, i])
         chosen = _pick_effects(kind, effs, outside, n_outside, rng)
         n_outside += kind == "outside"
-        out.append(make_perturbed_case(model, i, kind, chosen, rng))
+        out.append(make_perturbed_case(model, i, kind, chosen, rng, sigma=sigma))
     return out
 
 
@@ -1045,12 +1046,13 @@ class PerturbedBenchmarkResult:
 
 
 def run_perturbed(valves: Sequence[str] | None = None, n_cases: int = 24, seed: int = 0, *, n_jobs: int = 2,
+                  sigma: tuple[float, float] = SIGMA,
                   log: Callable[[str], None] | None = None) -> PerturbedBenchmarkResult:
     """Run the perturbed benchmark (``valve-emulators gap benchmark --perturbed``)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     results = []
     for valve in valves or sorted(VALVES):
-        for case in perturbed_cases(valve, n_cases, seed):
+        for case in perturbed_cases(valve, n_cases, seed, sigma=sigma):
             r = run_perturbed_case(case, n_jobs=n_jobs)
             results.append(r)
             tr = case.truth
