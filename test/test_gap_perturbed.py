@@ -133,3 +133,30 @@ def test_the_command_line_switch_runs_the_perturbed_benchmark(capsys):
     assert out.startswith("valve-emulators gap benchmark --perturbed --valve servo_valve --cases 1 --seed 3")
     assert "| parameters_only |" in out and "parameter error only: no effect named" in out
     assert main(["gap", "benchmark", "--perturbed", "--outside", "2", "--quiet"]) == 2
+
+
+def test_two_effects_compose_by_their_definitions():
+    """Output effects chain; a physics effect and an input effect act on one replay; one alone is itself."""
+    model = create("servo_valve")
+    u = benchmark.excitation_inputs(model, "train", np.random.default_rng(4))[:1200]
+    rate = model.default_rate_hz
+    measured = ["load_flow"]
+    c = model.output_names().index("load_flow")
+    base = replay(model, rate, u).outputs
+    ranges = {"load_flow": float(np.ptp(base[:, c]))}
+    refs = {n: 0.0 for n in model.output_names()}
+    gain, offset, lag, lap = catalogue(["sensor_gain", "sensor_offset", "input_lag", "lap_error"])
+    gain, offset = type(gain)(signal="load_flow"), type(offset)(signal="load_flow")
+    vg, vo = {"gain_error": 0.05}, {"offset": 0.01 * ranges["load_flow"]}
+    both = benchmark.simulate_effects(model, [(gain, vg), (offset, vo)], u, rate, measured, ranges, refs)
+    np.testing.assert_allclose(both[:, c], 1.05 * base[:, c] + vo["offset"], rtol=1e-12, atol=1e-15)
+    vl, vd = {"tau": 0.01}, {"delta_lap": 4.0e-6}
+    pair = benchmark.simulate_effects(model, [(lag, vl), (lap, vd)], u, rate, measured, ranges, refs)
+    only_lap = benchmark.simulate_effects(model, [(lap, vd)], u, rate, measured, ranges, refs)
+    only_lag = benchmark.simulate_effects(model, [(lag, vl)], u, rate, measured, ranges, refs)
+    manual = replay(lap.augment_model(model, vd), rate, lag.transform_inputs(
+        vl, u, benchmark.EffectContext(model, rate, u, 0.0, ranges, refs, measured))).outputs
+    # (the truth replays in chunks, as the diagnosis does: the tick times differ in the last bit)
+    np.testing.assert_allclose(pair[:, c], manual[:, c], rtol=0, atol=1e-9 * ranges["load_flow"])
+    for one in (only_lap, only_lag):  # each effect alone is a different trace from the pair
+        assert np.sqrt(np.mean((pair[:, c] - one[:, c]) ** 2)) > 1e-3 * ranges["load_flow"]

@@ -787,13 +787,13 @@ def _lead_cut(model: ValveModel, lead: np.ndarray, n_main: int, rng: np.random.G
 
 
 def _pick_effects(kind: str, effs: Sequence[Effect], outside: Sequence[Effect], counter: int,
-                  rng: np.random.Generator) -> list[Effect]:
+                  rng: np.random.Generator, single: Effect | None = None) -> list[Effect]:
     if kind == "parameters":
         return []
     if kind == "outside":
         return [outside[counter % len(outside)]]
     if kind == "single":
-        return [effs[int(rng.integers(len(effs)))]]
+        return [single if single is not None else effs[int(rng.integers(len(effs)))]]
     for _ in range(50):  # a pair: two different effects, at most one with input events (a delay)
         a, b = (effs[i] for i in rng.choice(len(effs), 2, replace=False))
         if not (isinstance(a, InputDelay) and isinstance(b, InputDelay)):
@@ -893,18 +893,30 @@ def make_perturbed_case(model: ValveModel, index: int, kind: str, effects: Seque
 
 
 def perturbed_cases(valve: str, n: int, seed: int, *, sigma: tuple[float, float] = SIGMA) -> list[PerturbedCase]:
-    """``n`` perturbed cases of ``valve``; the kind of truth cycles through :data:`PERTURBED_CYCLE`."""
+    """``n`` perturbed cases of ``valve``; the kind of truth cycles through :data:`PERTURBED_CYCLE`.
+
+    Single-effect truths cycle through the valve's effects in a shuffled
+    order (each effect once before any twice); pairs are drawn at random.
+    """
     model = create(valve)
     effs = effects_for(model)
     outside = OUTSIDE.get(valve, ())
+    order_rng = np.random.default_rng([seed, 7919])
+    order = list(order_rng.permutation(len(effs)))
     out = []
-    n_outside = 0
+    n_outside = n_single = 0
     for i in range(n):
         kind = PERTURBED_CYCLE[i % len(PERTURBED_CYCLE)]
         if kind == "outside" and not outside:
             kind = "single"
         rng = np.random.default_rng([seed, 7919, i])
-        chosen = _pick_effects(kind, effs, outside, n_outside, rng)
+        single = None
+        if kind == "single":
+            if n_single and n_single % len(effs) == 0:
+                order = list(order_rng.permutation(len(effs)))
+            single = effs[order[n_single % len(effs)]]
+            n_single += 1
+        chosen = _pick_effects(kind, effs, outside, n_outside, rng, single)
         n_outside += kind == "outside"
         out.append(make_perturbed_case(model, i, kind, chosen, rng, sigma=sigma))
     return out

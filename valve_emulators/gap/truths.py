@@ -31,7 +31,6 @@ radius above an outer one) is redrawn.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -213,7 +212,3 @@ def at_node_rate(fine_outputs: np.ndarray, substeps: int, n: int) -> np.ndarray:
     """Outputs of a fine replay at the node ticks: row ``k`` = fine row ``k * substeps``."""
     return np.asarray(fine_outputs)[: (n - 1) * substeps + 1: substeps]
 
-
-def summarize(perturbations: Mapping[str, Perturbation]) -> dict[str, Any]:
-    """Per case id, what the truth's perturbation was (for a benchmark's log)."""
-    return {k: p.describe() for k, p in perturbations.items()}
