@@ -41,6 +41,7 @@ from typing import Any
 import can
 
 from ..models import VALVES, model_class
+from ..polling import wait_for
 from .frames import FrameDecoder, FrameEncoder
 from .mapping import BridgeConfig, InstanceConfig
 from .mapping import load as load_mapping
@@ -360,12 +361,8 @@ class EcuEmulator:
             return self._latest.get(self._ns(namespace))
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float, interval: float = 0.01) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            time.sleep(interval)
-        return predicate()
+        """Whether ``predicate()`` became true within ``timeout`` s (:func:`valve_emulators.polling.wait_for`)."""
+        return wait_for(predicate, timeout, interval)
 
     def wait_status(self, namespace: str, predicate: Callable[[StatusReading], bool], timeout: float) -> bool:
         """Wait until the newest status of ``namespace`` satisfies ``predicate``."""

@@ -622,21 +622,26 @@ def cases(valve: str, n: int, seed: int, *, clean_every: int = 6) -> list[Case]:
     return out
 
 
+def confusion_markdown(results: list, summary: dict) -> str:
+    """Markdown confusion table of benchmark results (rows: truth label, columns: verdict), then ``summary``."""
+    rows = sorted({r.case.truth.label for r in results})
+    cols = sorted({r.predicted for r in results} | {"none", "unexplained"})
+    counts = Counter((r.case.truth.label, r.predicted) for r in results)
+    lines = ["| truth \\ verdict | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for t in rows:
+        lines.append(f"| {t} | " + " | ".join(str(counts.get((t, c), 0) or ".") for c in cols) + " |")
+    lines.append("")
+    lines.extend(f"- {k}: {v}" for k, v in summary.items())
+    return "\n".join(lines)
+
+
 @dataclass
 class BenchmarkResult:
     results: list[CaseResult]
 
     def table(self) -> str:
         """Markdown confusion table (rows: truth, columns: verdict) and the summary."""
-        rows = sorted({r.case.truth.label for r in self.results})
-        cols = sorted({r.predicted for r in self.results} | {"none", "unexplained"})
-        counts = Counter((r.case.truth.label, r.predicted) for r in self.results)
-        lines = ["| truth \\ verdict | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
-        for t in rows:
-            lines.append(f"| {t} | " + " | ".join(str(counts.get((t, c), 0) or ".") for c in cols) + " |")
-        lines.append("")
-        lines.extend(f"- {k}: {v}" for k, v in self.summary().items())
-        return "\n".join(lines)
+        return confusion_markdown(self.results, self.summary())
 
     def summary(self) -> dict:
         eff = [r for r in self.results if r.case.truth.effect is not None and not r.case.truth.label.startswith("out")
@@ -1009,15 +1014,7 @@ class PerturbedBenchmarkResult:
 
     def table(self) -> str:
         """Markdown confusion table (rows: truth, columns: verdict) and the summary against the goals."""
-        rows = sorted({r.case.truth.label for r in self.results})
-        cols = sorted({r.predicted for r in self.results} | {"none", "unexplained"})
-        counts = Counter((r.case.truth.label, r.predicted) for r in self.results)
-        lines = ["| truth \\ verdict | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
-        for t in rows:
-            lines.append(f"| {t} | " + " | ".join(str(counts.get((t, c), 0) or ".") for c in cols) + " |")
-        lines.append("")
-        lines.extend(f"- {k}: {v}" for k, v in self.summary().items())
-        return "\n".join(lines)
+        return confusion_markdown(self.results, self.summary())
 
     def summary(self) -> dict[str, str | int]:
         s = self.scored()

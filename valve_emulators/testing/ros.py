@@ -17,6 +17,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ..polling import wait_for
+
 #: the environment that keeps DDS discovery on this machine (what ``isolate`` sets; None: unset, as
 #: Jazzy deprecates ROS_LOCALHOST_ONLY and lets it override the discovery range)
 LOCALHOST_ENV: dict[str, str | None] = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_STATIC_PEERS": "",
@@ -147,12 +149,8 @@ class Probe:
             return [m for (tr, m) in self.messages.get(topic, []) if tr >= t]
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float, interval: float = 0.05) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            time.sleep(interval)
-        return predicate()
+        """Whether ``predicate()`` became true within ``timeout`` s (:func:`valve_emulators.polling.wait_for`)."""
+        return wait_for(predicate, timeout, interval)
 
     def wait_matched(self, publishers: list[Any], topics: list[str], timeout: float = 30.0) -> bool:
         """Discovery takes up to ~3.6 s here (more while a node compiles)."""
