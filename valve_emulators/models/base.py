@@ -45,6 +45,30 @@ class Signal:
 
 
 @dataclass(frozen=True)
+class UncertainParameter:
+    """A nominal parameter whose shipped value the paper does not pin down.
+
+    The gap diagnosis calibrates these (bounded least squares on training
+    data) before it looks for missing physics, so a gap that is only a wrong
+    nominal value is reported as parameter error, not as an effect.
+    ``lower``/``upper`` bound the fit in the parameter's SI unit (``log``:
+    searched on a log scale); ``source`` says why the value is uncertain
+    (the paper's words or the config's reason).
+    """
+
+    name: str
+    unit: str
+    lower: float
+    upper: float
+    source: str
+    log: bool = False
+
+    def describe(self) -> dict:
+        return {"name": self.name, "unit": self.unit, "bounds": [self.lower, self.upper], "log": self.log,
+                "source": self.source}
+
+
+@dataclass(frozen=True)
 class StateVar:
     """One state of the ODE; ``scale`` is its typical magnitude (sets atol)."""
 
@@ -94,6 +118,10 @@ class ValveModel:
     literal: ClassVar[Mapping[str, float]] = {}
     #: simulated seconds at constant inputs to reach the rest state
     settle_time: ClassVar[float] = 0.5
+    #: nominal parameters the paper leaves uncertain (calibrated by the gap
+    #: diagnosis before it fits missing physics); none of them is a parameter a
+    #: catalogue effect sets, so calibration cannot absorb an effect by name
+    uncertain: ClassVar[tuple[UncertainParameter, ...]] = ()
 
     def __init__(
         self,

@@ -62,7 +62,7 @@ from ..jit import njit
 from ..physics.contact import engagement, one_sided_spring_damper
 from ..physics.friction import coulomb_atan, karnopp_stiction
 from ..physics.orifice import leaky_seat_opening, turbulent_orifice
-from .base import ParameterError, Signal, StateVar, ValveModel
+from .base import ParameterError, Signal, StateVar, UncertainParameter, ValveModel
 
 PSI = 6894.75729  # Pa per psi, as in the Appendix B listing
 INCH = 0.0254
@@ -357,6 +357,15 @@ class BrakeValve(ValveModel):
     atol_fraction = 0.1
     default_rate_hz = 1000.0
     settle_time = 0.5
+    #: Appendix B's own words on these values ("random guess", "educated guess")
+    uncertain = (
+        UncertainParameter("piston_friction", "N", 5.0, 60.0,
+                           "Appendix B: b3 = 5 lbf balance-piston o-ring friction, 'based on random guess' (eq. 3.11)"),
+        UncertainParameter("poppet_friction", "N", 5.0, 60.0,
+                           "Appendix B: b2 = 5 lbf poppet o-ring friction, 'based on random guess' (eq. 3.13)"),
+        UncertainParameter("delivery_volume", "m^3", 2.5e-4, 1.0e-3,
+                           "Appendix B: V21 = 30 in^3 delivery system volume, 'educated guess'", log=True),
+    )
 
     def validate(self, values) -> None:
         for name in ("D1", "D2", "D3", "D4", "D5", "L4", "L5", "piston_mass", "poppet_mass",

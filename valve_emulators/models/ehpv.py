@@ -69,7 +69,7 @@ from ..physics.contact import engagement, one_sided_spring_damper
 from ..physics.friction import karnopp_stiction, lugre_bristle_rate, lugre_force
 from ..physics.orifice import check_valve_flow, signed_sqrt
 from ..physics.tables import interp1, interp1_slope, interp2
-from .base import Signal, StateVar, ValveModel
+from .base import Signal, StateVar, UncertainParameter, ValveModel
 
 LPH_PER_SQRT_MPA = 1.0e-3 / 3600.0 / 1.0e3  # m^3/s/sqrt(Pa) per LPH/sqrt(MPa) (Table 4 units)
 ATMOSPHERE = 101325.0
@@ -490,6 +490,18 @@ class EHPV(TableParameters, ValveModel):
     atol_fraction = 1.0
     default_rate_hz = 1000.0
     settle_time = 0.6
+    #: values the paper gives no number for (config/ehpv.yaml: "chosen" / "calibrated" to Tables 3-4)
+    uncertain = (
+        UncertainParameter("modulating_spring_preload", "N", 20.0, 30.0,
+                           "sec. 3: F_m,pl is 'manually adjustable'; calibrated so the pilot lifts at 450 mA "
+                           "(Table 4)"),
+        UncertainParameter("modulating_spring_rate", "N/m", 3.0e4, 5.0e4,
+                           "not in the paper; calibrated with k_p / b_p (Table 2's b_p) to the sec. 6 step fits "
+                           "(Table 3)"),
+        UncertainParameter("bias_spring_preload", "N", 5.0, 20.0,
+                           "not in the paper (chosen: holds the poppet on its seat at dP = 0); sec. 4 gives only "
+                           "the bias spring rate, 'around 4000 N/m'"),
+    )
 
     def validate(self, values: Mapping[str, Any]) -> None:
         positive = ("area_port_a", "area_port_b", "area_poppet_top", "area_poppet_cavity",

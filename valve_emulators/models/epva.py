@@ -103,7 +103,7 @@ from ..jit import njit
 from ..physics.contact import engagement, one_sided_spring_damper
 from ..physics.gas import compressible_mass_flow
 from ..physics.orifice import turbulent_orifice
-from .base import ParameterError, Signal, StateVar, ValveModel
+from .base import ParameterError, Signal, StateVar, UncertainParameter, ValveModel
 
 PSI = 6894.757293168361  # Pa per psi
 P_ATM_DEFAULT = 101325.0
@@ -489,6 +489,16 @@ class EPVA(ValveModel):
     #: 10 ticks per 5 ms rise; ticks are split at the solenoid edges
     default_rate_hz = 2000.0
     settle_time = 0.2
+    #: the paper gives no number for any part; these were calibrated to its lift text (config/epva.yaml)
+    uncertain = (
+        UncertainParameter("valve_spring_rate", "N/m", 7.0e3, 1.4e4,
+                           "eq. 21 K_p: no value in the paper, calibrated to sec. 4.2's lifts (10 N/mm)"),
+        UncertainParameter("valve_spring_preload", "m", 1.3e-2, 2.1e-2,
+                           "eq. 21 delta_p: no value in the paper, calibrated (170 N seated)"),
+        UncertainParameter("piston_damping", "N s/m", 10.0, 90.0,
+                           "eq. 21 C_f: no value in the paper, the viscous equivalent of seal and guide friction "
+                           "(chosen / calibrated 30 N s/m)", log=True),
+    )
 
     def validate(self, values) -> None:
         positive = (

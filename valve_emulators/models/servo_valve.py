@@ -66,7 +66,7 @@ from ..physics.contact import one_sided_spring_damper
 from ..physics.nozzle_flapper import bernoulli_factor, flapper_force, nozzle_area
 from ..physics.orifice import series_area, turbulent_orifice, viscous_discharge_factor
 from ..physics.torque_motor import magnet_mmf, magnetic_stiffness, torque_constant, torque_motor_torque
-from .base import ParameterError, Signal, StateVar, ValveModel
+from .base import ParameterError, Signal, StateVar, UncertainParameter, ValveModel
 
 BAR = 1.0e5
 ATM = 101325.0
@@ -418,6 +418,16 @@ class ServoValve(ValveModel):
     atol_fraction = 1e-3
     default_rate_hz = 2000.0
     settle_time = 0.05
+    #: not given by Sadooghi et al. (config/servo_valve.yaml: "calibrated to Table 1" / "chosen")
+    uncertain = (
+        UncertainParameter("spool_spring_stiffness", "N/m", 3.5e4, 5.5e4,
+                           "eq. 30: the spool spring stiffness 'is known' but not given; calibrated to Table 1's "
+                           "flow gain"),
+        UncertainParameter("nozzle_discharge_coefficient", "1", 0.5, 0.75,
+                           "eqs. 22-23, 27: no value in the paper (chosen: sharp-edged 0.61)"),
+        UncertainParameter("orifice_discharge_coefficient", "1", 0.5, 0.75,
+                           "eq. 26: no value in the paper (chosen: sharp-edged 0.61)"),
+    )
 
     def validate(self, values) -> None:
         non_negative = ("spool_damping", "armature_damping", "flapper_stop_damping", "spool_stop_damping",
