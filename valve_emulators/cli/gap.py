@@ -36,6 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="seconds of training data a simulating candidate is fitted on (default 8)")
     p.add_argument("--train-fraction", type=float, default=0.6, help="share of TRAIN used for training when split")
     p.add_argument("--no-pairs", action="store_true", help="do not try pairs of effects")
+    p.add_argument("--no-calibrate", action="store_true",
+                   help="do not calibrate the model's uncertain parameters before fitting effects")
+    p.add_argument("--history", default="auto", choices=("auto", "rest", "from_below", "from_above", "from_full"),
+                   help="state the traces start from: auto = chosen on the training data (default); rest = settled "
+                   "at the first row")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     # benchmark options
     p.add_argument("--valve", dest="bench_valves", action="append", default=None,
@@ -69,13 +74,17 @@ def run(args: argparse.Namespace) -> int:
         train = load(args.train, model)
         heldout = load(args.heldout, model) if args.heldout else None
         diag = Diagnosis(model, effects, n_jobs=max(1, args.jobs), fit_budget_s=args.budget, pairs=not args.no_pairs,
-                         train_fraction=args.train_fraction, progress=not args.quiet).fit(train, heldout)
+                         train_fraction=args.train_fraction, progress=not args.quiet,
+                         calibrate=not args.no_calibrate, history=args.history).fit(train, heldout)
     except GapInputError as exc:
         return fail(str(exc))
     v = diag.verdict_
     base = diag.baseline_["heldout"]
     print(f"{model.name}: {diag.split_}")
+    print(f"history: {diag.problem_.history} (chosen on the training data)" if args.history == "auto"
+          else f"history: {diag.problem_.history}")
     print(f"baseline held-out gap {base.gap:.2%} of range (excess over noise {base.excess_gap:.2%})")
+    print(f"calibration {diag.calibration_.status}: {diag.calibration_.reason}")
     for loc in diag.localization_:
         if loc["kind"] == "regime":
             print(f"  {loc['regime']:>12s}: {loc['share']:6.1%} of the residual in "
@@ -93,6 +102,9 @@ def run(args: argparse.Namespace) -> int:
               f"{v.params}")
     else:
         print(f"verdict: {v.status}: {v.reason}")
+    if v.parameter_share is not None:
+        print(f"held-out excess gap: parameter error {v.parameter_share:.1%}, missing physics "
+              f"{v.missing_physics_share:.1%}, unexplained {v.unexplained_share:.1%}")
     if args.json:
         print(f"wrote {write_json(diag, args.json)}")
     if args.report:

@@ -31,6 +31,7 @@ import numpy as np
 from ..models.base import ValveModel
 from .data import Block, Recording
 from .effects import EffectContext
+from .history import REST, lead_in, start_state
 from .replay import ReplayResult, replay
 
 #: baseline states are recorded every this many seconds (window warm-ups start there)
@@ -111,8 +112,10 @@ class Problem:
     """Model, data blocks, measured signals and the baseline replay."""
 
     def __init__(self, model: ValveModel, train: Sequence[Block], heldout: Sequence[Block], *,
-                 rate_hz: float | None = None) -> None:
+                 rate_hz: float | None = None, history: str = REST) -> None:
         self.model = model
+        #: the kind of history every recording starts from (:mod:`~valve_emulators.gap.history`)
+        self.history = history
         self.rate_hz = float(rate_hz or model.default_rate_hz)
         self.train = list(train)
         self.heldout = list(heldout)
@@ -143,9 +146,22 @@ class Problem:
         self.references = {n: float(y_rest[i]) for i, n in enumerate(names)}
         self.state_every = max(1, int(round(STATE_EVERY_S * self.rate_hz)))
         self.baseline: dict[int, ReplayResult] = {}
+        self._lead_ins = {i: lead_in(model, history, rec.inputs, self.rate_hz) for i, rec in enumerate(recs)}
         for i, rec in enumerate(recs):
             self.baseline[i] = replay(model, self.rate_hz, rec.inputs, t0=float(rec.time[0]),
-                                      record_every=self.state_every)
+                                      start_state=self.initial_state(i), record_every=self.state_every)
+
+    def initial_state(self, i: int, model: ValveModel | None = None) -> np.ndarray | None:
+        """State of ``model`` (default the problem's) at recording ``i``'s first tick; None = rest there.
+
+        The recording's lead-in (its :attr:`history`) replayed from rest with
+        that model, so an augmented model (another variant, other parameters)
+        gets the same history through its own physics.
+        """
+        rows = self._lead_ins[i]
+        if rows is None:
+            return None
+        return start_state(model or self.model, rows, self.rate_hz, float(self.recordings[i].time[0]))
 
     @property
     def dt(self) -> float:

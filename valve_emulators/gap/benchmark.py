@@ -566,8 +566,8 @@ class CaseResult:
 def predicted_label(verdict: dict) -> str:
     if verdict["status"] == "no_significant_gap":
         return "none"
-    if verdict["status"] == "unexplained":
-        return "unexplained"
+    if verdict["status"] in ("unexplained", "parameter_error"):
+        return verdict["status"]
     eff = verdict["effect"]
     return "+".join(eff) if isinstance(eff, list) else str(eff)
 

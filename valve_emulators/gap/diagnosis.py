@@ -7,8 +7,11 @@
     >>> diag.verdict_.status, diag.verdict_.effect                 # doctest: +SKIP
     ('explained', 'stick_slip_friction')
 
-Configured in the constructor, :meth:`Diagnosis.fit` runs baseline,
-localisation, candidate fits, pairs and verdict; every result is a plain
+Configured in the constructor, :meth:`Diagnosis.fit` chooses the history
+the traces start from (:mod:`~valve_emulators.gap.history`), runs the
+baseline and localisation, calibrates the model's uncertain parameters
+(:mod:`~valve_emulators.gap.calibration`), fits the candidates on top of the
+calibrated model, pairs and verdict; every result is a plain
 attribute ending in ``_``; :meth:`Diagnosis.to_dict` is the documented JSON
 (docs/gap.md). The diagnosis never special-cases a valve: it uses the model
 interface (signals, ``regimes``/``regime_of``, parameters, variants) only.
@@ -25,12 +28,14 @@ import numpy as np
 from ..models.base import ValveModel
 from ..stepper import kernels_for
 from .baseline import GapSummary, Problem, effective_samples, localise
+from .calibration import CalibrationResult, calibrate
 from .data import Block, Recording, split, whole
 from .effects import CATALOGUE, Effect
 from .fitting import Candidate, Evaluator, Fit, Progress, fit_all
-from .verdict import PAIR_TRIGGER, Verdict, decide, rank, reduction, score
+from .history import KINDS, REST, HistoryChoice, choose
+from .verdict import PAIR_TRIGGER, Verdict, decide, rank, reduction, score, significant
 
-SCHEMA = "valve_emulators.gap/1"
+SCHEMA = "valve_emulators.gap/2"
 #: singles whose best pairs are tried
 PAIR_POOL = 3
 
@@ -56,11 +61,21 @@ class Diagnosis:
         Share of a single trace used for training when no held-out trace is given.
     progress:
         Draw a progress bar on stderr while fitting.
+    calibrate:
+        Calibrate the model's declared uncertain parameters (``ValveModel.uncertain``)
+        before fitting effects (when the shipped model's gap is significant).
+    history:
+        ``"auto"``: choose the history the traces start from on the training data
+        (:mod:`~valve_emulators.gap.history`); or one of its kinds (``"rest"``:
+        settled at the first row, as before).
     """
 
     def __init__(self, model: ValveModel, effects: Sequence[Effect] | None = None, *, n_jobs: int = 2,
                  fit_budget_s: float = 8.0, pairs: bool = True, train_fraction: float = 0.6, seed: int = 0,
-                 progress: bool = False, rate_hz: float | None = None) -> None:
+                 progress: bool = False, rate_hz: float | None = None, calibrate: bool = True,
+                 history: str = "auto") -> None:
+        if history != "auto" and history not in KINDS:
+            raise ValueError(f"unknown history {history!r}; one of auto, {', '.join(KINDS)}")
         self.model = model
         self.effects = list(CATALOGUE if effects is None else effects)
         self.n_jobs = n_jobs
@@ -70,6 +85,8 @@ class Diagnosis:
         self.seed = seed
         self.progress = progress
         self.rate_hz = rate_hz
+        self.calibrate = calibrate
+        self.history = history
 
     # ------------------------------------------------------------------------------
     def fit(self, train: Recording, heldout: Recording | None = None) -> Diagnosis:
@@ -81,17 +98,50 @@ class Diagnosis:
             b_train, b_held = whole(train, "train"), whole(heldout, "heldout")
             how = f"train on {train.name} ({train.duration:.3f} s), score on {heldout.name} ({heldout.duration:.3f} s)"
         self.split_ = how
-        self.problem_ = pb = Problem(self.model, [b_train], [b_held], rate_hz=self.rate_hz)
+        blocks = ([b_train], [b_held])
+        first = REST if self.history == "auto" else self.history
+        pb = Problem(self.model, *blocks, rate_hz=self.rate_hz, history=first)
+        self.history_: HistoryChoice = self._history(pb)
+        if self.history_.kind != pb.history:
+            pb = Problem(self.model, *blocks, rate_hz=self.rate_hz, history=self.history_.kind)
+        self.shipped_problem_ = pb
         t_base = time.perf_counter()
         self.baseline_ = {
             "train": pb.summary(pb.baseline_residuals(pb.train)),
             "heldout": pb.summary(pb.baseline_residuals(pb.heldout)),
             "all": pb.summary(pb.baseline_residuals(pb.blocks)),
         }
-        held_res = pb.baseline_residuals(pb.heldout)
-        r = np.concatenate([np.concatenate([d[s] for s in pb.signals]) for d in held_res])
-        self.heldout_effective_samples_ = effective_samples(r[np.isfinite(r)])
+        self.heldout_effective_samples_ = self._n_eff(pb)
         self.localization_ = localise(pb)
+        t_cal = time.perf_counter()
+        # parameter error first: calibrate the declared uncertain parameters
+        if not self.calibrate:
+            self.calibration_ = CalibrationResult("skipped", "calibration switched off")
+        elif not significant(self.baseline_["all"])[0]:
+            self.calibration_ = CalibrationResult("skipped", "the shipped model matches to the noise floor")
+        else:
+            self.calibration_ = calibrate(pb, self.baseline_["heldout"], self.heldout_effective_samples_,
+                                          fit_budget_s=self.fit_budget_s, seed=self.seed)
+        self.history_calibrated_: HistoryChoice | None = None
+        self.reference_ = self.baseline_  # what the candidates are scored against
+        self.reference_effective_samples_ = self.heldout_effective_samples_
+        if self.calibration_.accepted:
+            model_c = self.calibration_.model
+            pbc = Problem(model_c, *blocks, rate_hz=self.rate_hz, history=pb.history)
+            if self.history == "auto":
+                self.history_calibrated_ = self._history(pbc)
+                if self.history_calibrated_.kind != pbc.history:
+                    pbc = Problem(model_c, *blocks, rate_hz=self.rate_hz, history=self.history_calibrated_.kind)
+            self.calibration_.baseline = {
+                "train": pbc.summary(pbc.baseline_residuals(pbc.train)),
+                "heldout": pbc.summary(pbc.baseline_residuals(pbc.heldout)),
+                "all": pbc.summary(pbc.baseline_residuals(pbc.blocks)),
+            }
+            self.reference_ = self.calibration_.baseline
+            self.reference_effective_samples_ = self._n_eff(pbc)
+            pb = pbc
+        self.problem_ = pb
+        t_cal_end = time.perf_counter()
         # candidates
         self.skipped_: list[dict] = []
         singles: list[Candidate] = []
@@ -111,18 +161,34 @@ class Diagnosis:
         self._score(fits)
         self.pairs_tried_ = False
         best = max((f.heldout_reduction for f in fits if f.heldout_reduction is not None), default=None)
-        if self.pairs and best is not None and best < PAIR_TRIGGER and self.baseline_["heldout"].excess_gap > 0:
+        if self.pairs and best is not None and best < PAIR_TRIGGER and self.reference_["heldout"].excess_gap > 0:
             pair_fits = self._fit_pairs(fits)
             self._score(pair_fits)
             fits = fits + pair_fits
             self.pairs_tried_ = bool(pair_fits)
         self.candidates_ = rank(fits)
-        self.verdict_: Verdict = decide(self.baseline_["all"], self.candidates_)
+        cal = self.calibration_.baseline if self.calibration_.accepted else None
+        self.verdict_: Verdict = decide(self.baseline_["all"], self.candidates_,
+                                        shipped_heldout=self.baseline_["heldout"],
+                                        calibrated_all=cal["all"] if cal else None,
+                                        calibrated_heldout=cal["heldout"] if cal else None,
+                                        calibration_reason=self.calibration_.reason)
         t_end = time.perf_counter()
         self.timing_ = {"total_s": t_end - t_start, "baseline_s": t_base - t_start,
-                        "localization_s": t_fit - t_base, "fit_s": t_end - t_fit, "n_jobs": self.n_jobs,
-                        "candidates": len(fits)}
+                        "localization_s": t_cal - t_base, "calibration_s": t_cal_end - t_cal, "fit_s": t_end - t_fit,
+                        "n_jobs": self.n_jobs, "candidates": len(fits)}
         return self
+
+    def _history(self, pb: Problem) -> HistoryChoice:
+        if self.history != "auto":
+            return HistoryChoice(self.history, {}, 0.0 if self.history == REST else 2.0 * pb.model.settle_time)
+        return choose(pb)
+
+    @staticmethod
+    def _n_eff(pb: Problem) -> float:
+        held_res = pb.baseline_residuals(pb.heldout)
+        r = np.concatenate([np.concatenate([d[s] for s in pb.signals]) for d in held_res])
+        return effective_samples(r[np.isfinite(r)])
 
     # ------------------------------------------------------------------------------
     def _compile(self, candidates: Sequence[Candidate]) -> None:
@@ -140,12 +206,13 @@ class Diagnosis:
                 m.rest_state(m.default_inputs())
 
     def _score(self, fits: Sequence[Fit]) -> None:
-        before = self.baseline_["heldout"]
+        before = self.reference_["heldout"]
         for f in fits:
             if f.status != "fitted" or f.heldout is None:
                 continue
             f.heldout_reduction, f.heldout_reduction_raw = reduction(before, f.heldout)
-            f.score = score(before, f.heldout, f.candidate.n_params, self.heldout_effective_samples_)
+            f.heldout_reduction_shipped = reduction(self.baseline_["heldout"], f.heldout)[0]
+            f.score = score(before, f.heldout, f.candidate.n_params, self.reference_effective_samples_)
 
     def _fit_pairs(self, fits: Sequence[Fit]) -> list[Fit]:
         good = [f for f in rank(fits) if f.status == "fitted" and f.score is not None
@@ -193,6 +260,7 @@ class Diagnosis:
                 "heldout_excess_gap": f.heldout.excess_gap if f.heldout else None,
                 "heldout_reduction": f.heldout_reduction,
                 "heldout_reduction_raw": f.heldout_reduction_raw,
+                "heldout_reduction_shipped": f.heldout_reduction_shipped,
                 "score": f.score,
                 "status": f.status,
                 "message": f.message,
@@ -201,6 +269,7 @@ class Diagnosis:
                 "seconds": f.seconds,
             })
         recs = {r.name: r.notes for r in pb.recordings}
+        cb = self.calibration_.baseline if self.calibration_.accepted else None
         return {
             "schema": SCHEMA,
             "valve": self.model.name,
@@ -213,7 +282,14 @@ class Diagnosis:
                 "train_gap": base["train"].gap, "all_gap": base["all"].gap,
                 "train": summ(base["train"]), "heldout": summ(base["heldout"]), "all": summ(base["all"]),
                 "heldout_effective_samples": self.heldout_effective_samples_,
+                "calibrated": ({"gap": cb["heldout"].gap, "excess_gap": cb["heldout"].excess_gap,
+                                "train_gap": cb["train"].gap, "all_gap": cb["all"].gap, "train": summ(cb["train"]),
+                                "heldout": summ(cb["heldout"]), "all": summ(cb["all"])} if cb else None),
             },
+            "history": {**self.history_.to_dict(),
+                        "calibrated": self.history_calibrated_.to_dict() if self.history_calibrated_ else None,
+                        "used": self.problem_.history},
+            "calibration": self.calibration_.to_dict(),
             "localization": self.localization_,
             "candidates": cands,
             "skipped": self.skipped_,

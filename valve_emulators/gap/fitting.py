@@ -257,7 +257,7 @@ class Evaluator:
             full_events = events
             t0 = float(recording.time[run_start])
             if run_start == 0:
-                start_state = None
+                start_state = pb.initial_state(rec, model)
                 every = pb.state_every if run_stop == n else 0
             else:
                 start_state = base.states[run_start // pb.state_every]

@@ -175,12 +175,39 @@ def write_report(diag: Diagnosis, directory: str | Path) -> list[Path]:
                 lines.append(f"- {k} = {_num(val)}{pm}")
         if v["ambiguous_with"]:
             lines.append(f"- nearly as good: {', '.join(v['ambiguous_with'])}")
+    elif v["status"] == "parameter_error":
+        lines.append(f"**parameter_error** (parameter error, no missing physics): {v['reason']}.")
+        for p in doc["calibration"]["parameters"]:
+            pm = f" +/- {_num(p['uncertainty'], 2)}" if p.get("uncertainty") is not None else ""
+            lines.append(f"- {p['name']} = {_num(p['fitted'])}{pm} {p['unit']} (shipped {_num(p['shipped'])})")
     else:
         lines.append(f"**{v['status']}**: {v['reason']}.")
         if v.get("nearest"):
             lines.append(f"- nearest candidate: `{v['nearest']['effect']}` "
                          f"(held-out reduction {_pct(v['nearest']['heldout_reduction'])}); not an attribution")
+    if v.get("parameter_share") is not None:
+        lines += ["", "Split of the shipped model's held-out excess gap: parameter error (closed by calibration) "
+                  f"{_pct(v['parameter_share'])}, missing physics (closed by the named effect beyond it) "
+                  f"{_pct(v['missing_physics_share'])}, unexplained {_pct(v['unexplained_share'])}."]
     base = doc["baseline"]
+    hist = doc["history"]
+    cal = doc["calibration"]
+    lines += ["", "## History", "",
+              f"The traces are replayed from history `{hist['used']}` (chosen on the training data, applied the "
+              f"same way to the held-out data; lead-in {hist['lead_in_s']:g} s, not scored).", ""]
+    if hist["candidates"]:
+        lines += ["| history | training SSE |", "|---|---|"]
+        for h in hist["candidates"]:
+            lines.append(f"| {h['kind']} | {'same as rest' if h['train_sse'] is None else _num(h['train_sse'])} |")
+    lines += ["", "## Calibration", "", f"**{cal['status']}**: {cal['reason']}.", ""]
+    if cal["parameters"]:
+        lines += ["| parameter | unit | bounds | shipped | fitted | 1 sigma | source |",
+                  "|---|---|---|---|---|---|---|"]
+        for p in cal["parameters"]:
+            lines.append(f"| {p['name']} | {p['unit']} | {_num(p['bounds'][0])} .. {_num(p['bounds'][1])} | "
+                         f"{_num(p['shipped'])} | {_num(p['fitted'])} | {_num(p['uncertainty'], 2)} | {p['source']} |")
+        lines += ["", f"Held-out excess gap removed by calibration: {_pct(cal['heldout_reduction'])} "
+                  f"(score {_num(cal['score'], 4)}, {cal['evaluations']} evaluations, {cal['seconds']:.1f} s)."]
     lines += ["", "## Data", "", doc["data"]["split"], ""]
     for name, notes in doc["data"]["notes"].items():
         if notes:
@@ -190,6 +217,10 @@ def write_report(diag: Diagnosis, directory: str | Path) -> list[Path]:
     for tr, ho in zip(base["train"]["signals"], base["heldout"]["signals"]):
         lines.append(f"| {tr['signal']} | {_num(tr['range'])} | {_num(tr['noise'])} | {_pct(tr['gap'])} | "
                      f"{_pct(ho['gap'])} | {_pct(ho['excess_gap'])} |")
+    if base.get("calibrated"):
+        for tr, ho in zip(base["calibrated"]["train"]["signals"], base["calibrated"]["heldout"]["signals"]):
+            lines.append(f"| {tr['signal']} (calibrated) | {_num(tr['range'])} | {_num(tr['noise'])} | "
+                         f"{_pct(tr['gap'])} | {_pct(ho['gap'])} | {_pct(ho['excess_gap'])} |")
     lines += ["", "Gap = RMS residual / output range (NRMSE); excess = the part above the noise floor.", "",
               "## Where the model departs", "", "| regime | share of residual | share of time |", "|---|---|---|"]
     for r in regs:
@@ -205,16 +236,20 @@ def write_report(diag: Diagnosis, directory: str | Path) -> list[Path]:
                      f"{1000 * sgn['lag_s']:.1f} ms, offset {_num(sgn['offset'])} "
                      f"(explains {_pct(sgn['explained_share'])} of the residual)")
     lines += ["", "![regimes](regimes.png)", "", "![bands](bands.png)" if bands else "", "",
-              "## Candidates", "", "| rank | effect | params | train gap | held-out gap | held-out reduction | score |",
-              "|---|---|---|---|---|---|---|"]
+              "## Candidates", "",
+              "Held-out reduction against the baseline the candidates were fitted on (the calibrated model when "
+              "calibration was accepted) and, beside it, against the shipped model.", "",
+              "| rank | effect | params | train gap | held-out gap | held-out reduction | vs shipped | score |",
+              "|---|---|---|---|---|---|---|---|"]
     for k, c in enumerate(doc["candidates"], 1):
         if c["status"] != "fitted":
-            lines.append(f"| {k} | {c['label']} | failed: {c['message']} | | | | |")
+            lines.append(f"| {k} | {c['label']} | failed: {c['message']} | | | | | |")
             continue
         params = c["params"] if isinstance(c["params"], list) else [c["params"]]
         ptxt = ", ".join(f"{kk}={_num(vv, 3)}" for p in params for kk, vv in p.items())
         lines.append(f"| {k} | {c['label']} | {ptxt} | {_pct(c['train_gap'])} | {_pct(c['heldout_gap'])} | "
-                     f"{_pct(c['heldout_reduction'])} | {_num(c['score'], 4)} |")
+                     f"{_pct(c['heldout_reduction'])} | {_pct(c['heldout_reduction_shipped'])} | "
+                     f"{_num(c['score'], 4)} |")
     if doc["skipped"]:
         lines += ["", "Not applicable to this model: " + "; ".join(f"{s['effect']} ({s['reason']})"
                                                                    for s in doc["skipped"])]

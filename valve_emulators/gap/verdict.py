@@ -32,6 +32,25 @@ Verdict:
   (the nearest physical family, not a proof);
 * ``unexplained``: no candidate does; the nearest one is named, never
   attributed.
+
+With a calibration (:mod:`~valve_emulators.gap.calibration`) the candidates
+are fitted on top of the calibrated model and their reductions are against
+its baseline; the shipped model's significance still decides
+``no_significant_gap``. Then:
+
+* ``parameter_error``: calibration removes at least :data:`MIN_REDUCTION` of
+  the shipped model's held-out excess gap and no effect explains what is left
+  (the calibrated baseline is within the noise floor, by the same test as
+  ``no_significant_gap``, and no effect is decisive on it; or no effect
+  removes :data:`MIN_REDUCTION` of the calibrated model's excess gap with a
+  positive score): parameter error, no missing physics;
+* ``explained``: as above, on the calibrated baseline (which must itself be
+  beyond the noise floor, unless the effect is decisive).
+
+Every verdict splits the shipped model's held-out excess gap ``E0`` into
+``parameter_share = (E0 - E1) / E0`` (closed by calibration, ``E1`` the
+calibrated baseline's), ``missing_physics_share = (E1 - E2) / E0`` (closed by
+the named effect, ``E2`` after it) and ``unexplained_share = E2 / E0``.
 """
 
 from __future__ import annotations
@@ -99,7 +118,7 @@ def significant(summary: GapSummary) -> tuple[bool, str]:
 class Verdict:
     """The diagnosis' conclusion (plain attributes, see docs/gap.md)."""
 
-    status: str  # explained | no_significant_gap | unexplained
+    status: str  # explained | parameter_error | no_significant_gap | unexplained
     effect: str | list[str] | None = None
     signal: str | list[str | None] | None = None
     params: dict | list[dict] | None = None
@@ -110,21 +129,50 @@ class Verdict:
     nearest: dict | None = None
     ambiguous_with: list[str] = field(default_factory=list)
     reason: str = ""
+    #: the split of the shipped model's held-out excess gap (module docstring)
+    parameter_share: float | None = None
+    missing_physics_share: float | None = None
+    unexplained_share: float | None = None
+    calibrated: bool = False  # the candidates were fitted on a calibrated model
+    #: the chosen effect's reduction against the shipped baseline (explained only)
+    heldout_reduction_shipped: float | None = None
 
     def to_dict(self) -> dict:
         return {"status": self.status, "effect": self.effect, "signal": self.signal, "params": self.params,
                 "uncertainty": self.uncertainty, "heldout_reduction": self.heldout_reduction,
+                "heldout_reduction_shipped": self.heldout_reduction_shipped,
                 "confidence": self.confidence, "family": self.family, "nearest": self.nearest,
-                "ambiguous_with": self.ambiguous_with, "reason": self.reason}
+                "ambiguous_with": self.ambiguous_with, "reason": self.reason, "calibrated": self.calibrated,
+                "parameter_share": self.parameter_share, "missing_physics_share": self.missing_physics_share,
+                "unexplained_share": self.unexplained_share}
 
 
 def _one_or_list(items: list) -> object:
     return items[0] if len(items) == 1 else items
 
 
-def decide(all_data: GapSummary, fits: Sequence[Fit]) -> Verdict:
-    """The verdict from the baseline's gap on all data and the scored fits."""
+def _shares(e0: float, e1: float, e2: float) -> tuple[float | None, float | None, float | None]:
+    """(parameter, missing physics, unexplained) shares of the shipped excess gap ``e0``."""
+    if not e0 > 0.0:
+        return None, None, None
+    e1 = min(e1, e0)
+    e2 = min(e2, e1)
+    return (e0 - e1) / e0, (e1 - e2) / e0, e2 / e0
+
+
+def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSummary | None = None,
+           calibrated_all: GapSummary | None = None, calibrated_heldout: GapSummary | None = None,
+           calibration_reason: str = "") -> Verdict:
+    """The verdict from the baseline's gap on all data and the scored fits.
+
+    ``all_data`` and ``shipped_heldout``: the shipped model's baseline.
+    ``calibrated_all`` / ``calibrated_heldout``: the calibrated model's, when a
+    calibration was accepted (the fits were then made on top of it).
+    """
     sig, why = significant(all_data)
+    cal = calibrated_all is not None and calibrated_heldout is not None and shipped_heldout is not None
+    e0 = shipped_heldout.excess_gap if shipped_heldout is not None else 0.0
+    e1 = calibrated_heldout.excess_gap if cal else e0
     ok = [f for f in fits if f.status == "fitted" and f.score is not None and f.heldout_reduction is not None]
     ranked = sorted(ok, key=lambda f: -f.score)
     nearest = None
@@ -137,14 +185,27 @@ def decide(all_data: GapSummary, fits: Sequence[Fit]) -> Verdict:
         sig = True
         why += f"; but {decisive[0].label} scores {decisive[0].score:.0f} on held-out data"
     if not sig:
-        return Verdict("no_significant_gap", nearest=nearest,
+        return Verdict("no_significant_gap", nearest=nearest, calibrated=cal,
                        reason=f"the baseline matches to the noise floor ({why})")
     good = [f for f in ranked if f.score > 0 and f.heldout_reduction >= MIN_REDUCTION]
+    param_red = 1.0 - e1 / e0 if cal and e0 > 0 else 0.0
+    cal_sig = significant(calibrated_all)[0] if cal else True
+    if cal and not cal_sig and not decisive:
+        good = []  # what calibration leaves is noise: nothing for an effect to explain
     if not good:
+        ps, ms, us = _shares(e0, e1, e1)
+        if cal and param_red >= MIN_REDUCTION:
+            rest = ("the calibrated model matches to the noise floor" if not cal_sig else
+                    f"no effect removes {MIN_REDUCTION:.0%} of what it leaves with a positive score")
+            return Verdict("parameter_error", nearest=nearest, heldout_reduction=param_red, calibrated=True,
+                           parameter_share=ps, missing_physics_share=ms, unexplained_share=us,
+                           reason=f"parameter error, no missing physics: {calibration_reason}; {rest}")
         best = nearest["heldout_reduction"] if nearest else None
-        return Verdict("unexplained", nearest=nearest,
+        return Verdict("unexplained", nearest=nearest, calibrated=cal, parameter_share=ps, missing_physics_share=ms,
+                       unexplained_share=us,
                        reason=f"gap beyond noise ({why}) but no candidate removes {MIN_REDUCTION:.0%} of the held-out "
-                       f"excess gap with a positive score" + (f" (best {best:.0%})" if best is not None else ""))
+                       f"excess gap with a positive score" + (f" (best {best:.0%})" if best is not None else "")
+                       + (f"; {calibration_reason}" if cal else ""))
     top = good[0]
     singles = [f for f in good if len(f.candidate.effects) == 1]
     if len(top.candidate.effects) > 1 and singles:
@@ -157,13 +218,18 @@ def decide(all_data: GapSummary, fits: Sequence[Fit]) -> Verdict:
               and not set(f.candidate.ids) >= set(top.candidate.ids)]
     conf = "high" if top.heldout_reduction >= HIGH_CONFIDENCE and not rivals else "low"
     effs = top.candidate.effects
+    ps, ms, us = _shares(e0, e1, top.heldout.excess_gap)
+    why_top = f"{top.label} removes {top.heldout_reduction:.0%} of the held-out excess gap (score {top.score:.1f})"
+    if cal and ps is not None:
+        why_top += (f" of the calibrated model; of the shipped model's, calibration (parameter error) closes "
+                    f"{ps:.0%} and {top.label} (missing physics) {ms:.0%}")
     return Verdict(
         "explained", effect=_one_or_list([e.id for e in effs]), signal=_one_or_list([e.signal for e in effs]),
         params=_one_or_list(top.values), uncertainty=_one_or_list(top.uncertainty),
         heldout_reduction=top.heldout_reduction, confidence=conf,
         family=_one_or_list([e.family for e in effs]), nearest=nearest,
-        ambiguous_with=[f.label for f in rivals],
-        reason=f"{top.label} removes {top.heldout_reduction:.0%} of the held-out excess gap (score {top.score:.1f})")
+        ambiguous_with=[f.label for f in rivals], calibrated=cal, parameter_share=ps, missing_physics_share=ms,
+        unexplained_share=us, heldout_reduction_shipped=top.heldout_reduction_shipped, reason=why_top)
 
 
 def rank(fits: Sequence[Fit]) -> list[Fit]:

@@ -1,0 +1,97 @@
+"""Parameter error before missing physics: the declared uncertain parameters are calibrated first.
+
+A truth that is the shipped model with two of its declared uncertain
+parameters moved inside their bounds (and nothing else) must come out as
+``parameter_error`` with no effect named; a truth with moved parameters and
+one catalogue effect must name the effect and report both shares of the
+held-out gap. The diagnosis is not told the truth.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from valve_emulators.gap import Diagnosis, benchmark
+from valve_emulators.gap.effects import CATALOGUE, ParameterEffect, catalogue
+from valve_emulators.models import VALVES, create
+
+#: valve -> declared parameters moved inside their bounds (the truth)
+MOVED = {
+    "brake_valve": {"piston_friction": 40.0, "delivery_volume": 7.0e-4},
+    "servo_valve": {"spool_spring_stiffness": 5.0e4, "nozzle_discharge_coefficient": 0.68},
+    "ehpv": {"modulating_spring_preload": 27.0, "bias_spring_preload": 14.0},
+    "epva": {"valve_spring_rate": 1.2e4, "piston_damping": 50.0},
+}
+
+
+@pytest.mark.parametrize("valve", sorted(VALVES))
+def test_every_valve_declares_uncertain_parameters_with_bounds_and_a_source(valve):
+    model = create(valve)
+    assert len(model.uncertain) >= 2
+    effect_targets = set()
+    for eff in CATALOGUE:
+        effect_targets |= set(eff.requires_parameters)
+        if isinstance(eff, ParameterEffect):
+            effect_targets |= {t for t, _ in eff.targets.values()}
+    for p in model.uncertain:
+        assert p.name in model.parameter_names, p.name
+        assert p.lower < model.value(p.name) < p.upper, (p.name, p.lower, model.value(p.name), p.upper)
+        assert p.source and p.unit == model.parameters[p.name].unit, (p.name, p.unit, model.parameters[p.name].unit)
+        # calibration must not be able to absorb a catalogue effect by its own parameter
+        assert p.name not in effect_targets, p.name
+    for name, value in MOVED[valve].items():
+        p = next(q for q in model.uncertain if q.name == name)
+        assert p.lower < value < p.upper and not math.isclose(value, model.value(name))
+
+
+@pytest.mark.parametrize("valve", sorted(MOVED))
+def test_a_parameter_error_only_truth_is_parameter_error_and_names_no_effect(valve):
+    model = create(valve)
+    truth = model.with_parameters(MOVED[valve])
+    case = benchmark.make_case(truth, 0, None, np.random.default_rng(61))
+    diag = Diagnosis(model).fit(case.train, case.heldout)
+    v = diag.verdict_
+    assert v.status == "parameter_error", v.reason
+    assert v.effect is None
+    assert v.parameter_share >= 0.8 and v.missing_physics_share == 0.0, v.to_dict()
+    cal = diag.to_dict()["calibration"]
+    assert cal["status"] == "accepted" and cal["heldout_reduction"] >= 0.8
+    assert {p["name"] for p in cal["parameters"]} == {p.name for p in model.uncertain}
+    # the shipped model's gap was well beyond the noise: this is not a clean case
+    assert diag.baseline_["heldout"].excess_gap > 5.0 * diag.reference_["heldout"].excess_gap
+    # every candidate is scored against the calibrated baseline and, beside it, the shipped one
+    fitted = [f for f in diag.candidates_ if f.status == "fitted"]
+    assert fitted and all(f.heldout_reduction_shipped is not None for f in fitted)
+
+
+def test_a_parameter_error_plus_an_effect_names_the_effect_and_reports_both_shares():
+    model = create("brake_valve")
+    truth = model.with_parameters({"piston_friction": 35.0, "delivery_volume": 6.5e-4})
+    case = benchmark.make_case(truth, 0, catalogue(["seal_leakage"])[0], np.random.default_rng(62))
+    diag = Diagnosis(model).fit(case.train, case.heldout)
+    v = diag.verdict_
+    assert v.status == "explained" and v.effect == "seal_leakage", v.reason
+    assert v.calibrated
+    # calibration (friction) mimics part of the leakage (both move the hysteresis): the
+    # parameter share is an upper bound, the effect's a lower one; both are reported
+    assert v.parameter_share >= 0.2 and v.missing_physics_share >= 0.02, v.to_dict()
+    assert v.heldout_reduction >= 0.5
+    assert v.parameter_share + v.missing_physics_share + v.unexplained_share == pytest.approx(1.0)
+    doc = diag.to_dict()
+    assert doc["baseline"]["calibrated"]["excess_gap"] < doc["baseline"]["excess_gap"]
+    top = next(c for c in doc["candidates"] if c["effect"] == "seal_leakage")
+    # against the shipped model the effect alone "removes" the parameter error too
+    assert top["heldout_reduction_shipped"] > v.parameter_share
+
+
+def test_without_calibration_the_same_truth_is_not_called_parameter_error():
+    model = create("servo_valve")
+    truth = model.with_parameters(MOVED["servo_valve"])
+    case = benchmark.make_case(truth, 0, None, np.random.default_rng(61))
+    diag = Diagnosis(model, calibrate=False, pairs=False).fit(case.train, case.heldout)
+    assert diag.calibration_.status == "skipped"
+    assert diag.verdict_.status != "parameter_error"
+    assert diag.to_dict()["baseline"]["calibrated"] is None
