@@ -55,16 +55,17 @@ def test_a_parameter_error_only_truth_is_parameter_error_and_names_no_effect(val
     diag = Diagnosis(model).fit(case.train, case.heldout)
     v = diag.verdict_
     assert v.status == "parameter_error", v.reason
-    assert v.effect is None
+    assert v.effect is None and v.confidence == "high"
     assert v.parameter_share >= 0.8 and v.missing_physics_share == 0.0, v.to_dict()
     cal = diag.to_dict()["calibration"]
     assert cal["status"] == "accepted" and cal["heldout_reduction"] >= 0.8
     assert {p["name"] for p in cal["parameters"]} == {p.name for p in model.uncertain}
     # the shipped model's gap was well beyond the noise: this is not a clean case
-    assert diag.baseline_["heldout"].excess_gap > 5.0 * diag.reference_["heldout"].excess_gap
+    assert diag.baseline_["heldout"].excess_gap > 5.0 * diag.calibration_.baseline["heldout"].excess_gap
     # every candidate is scored against the calibrated baseline and, beside it, the shipped one
     fitted = [f for f in diag.candidates_ if f.status == "fitted"]
     assert fitted and all(f.heldout_reduction_shipped is not None for f in fitted)
+    assert {f.fitted_on for f in fitted} <= {"shipped", "calibrated"}
 
 
 def test_a_parameter_error_plus_an_effect_names_the_effect_and_reports_both_shares():
@@ -82,9 +83,11 @@ def test_a_parameter_error_plus_an_effect_names_the_effect_and_reports_both_shar
     assert v.parameter_share + v.missing_physics_share + v.unexplained_share == pytest.approx(1.0)
     doc = diag.to_dict()
     assert doc["baseline"]["calibrated"]["excess_gap"] < doc["baseline"]["excess_gap"]
-    top = next(c for c in doc["candidates"] if c["effect"] == "seal_leakage")
-    # against the shipped model the effect alone "removes" the parameter error too
+    top = next(c for c in doc["candidates"] if c["effect"] == "seal_leakage" and c["fitted_on"] == "calibrated")
+    # against the shipped model, calibration and the effect together remove more than calibration alone
     assert top["heldout_reduction_shipped"] > v.parameter_share
+    alone = next(c for c in doc["candidates"] if c["effect"] == "seal_leakage" and c["fitted_on"] == "shipped")
+    assert top["score_shipped"] > alone["score_shipped"]
 
 
 def test_without_calibration_the_same_truth_is_not_called_parameter_error():

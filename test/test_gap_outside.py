@@ -46,7 +46,10 @@ def test_other_valves_out_of_catalogue_truths_are_honest_and_located(valve, seed
     case = benchmark.make_case(model, 0, effect, np.random.default_rng(seed), outside=True)
     diag = Diagnosis(model).fit(case.train, case.heldout)
     v = diag.verdict_
-    assert v.status == "unexplained" or (v.status == "explained" and v.confidence == "low"), v.reason
+    # issue 12: calibrating the declared parameters may mimic part of an undeclared cause (the EPVA's
+    # inlet restriction by its spring and damping); honest then is parameter_error with low confidence
+    assert v.status == "unexplained" or (v.status in ("explained", "parameter_error") and v.confidence == "low"), \
+        v.reason
     regimes = {r["regime"]: r for r in diag.localization_ if r["kind"] == "regime"}
     worst = max(regimes, key=lambda k: regimes[k]["share"])
     assert worst in effect.regimes, (worst, effect.regimes)

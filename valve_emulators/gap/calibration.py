@@ -12,10 +12,12 @@ space, the same fit windows and warm-ups), started from the shipped values
 The calibration is *accepted* when it earns its parameters on the held-out
 data like a candidate does: a positive BIC score
 (:func:`~valve_emulators.gap.verdict.score`) and at least :data:`MIN_GAIN` of
-the held-out excess gap removed. Effects are then fitted on top of the
-calibrated model, and the verdict splits the held-out excess gap of the
-shipped model into the part calibration closes (parameter error), the part
-an effect closes beyond it (missing physics) and the rest.
+the held-out excess gap removed. The best effects are then refitted on top
+of the calibrated model, and the verdict (:func:`~valve_emulators.gap.verdict.decide`)
+lets effect alone, calibration alone and both compete on the held-out data,
+and splits the held-out excess gap of the shipped model into the part
+calibration closes (parameter error), the part an effect closes beyond it
+(missing physics) and the rest.
 """
 
 from __future__ import annotations
@@ -73,6 +75,19 @@ class CalibrationResult:
     @property
     def accepted(self) -> bool:
         return self.status == "accepted"
+
+    def at_bounds(self, tolerance: float = 0.01) -> list[str]:
+        """Calibrated parameters within ``tolerance`` of their (normalised) range from a bound."""
+        out = []
+        for d in self.declared:
+            v = self.values.get(d["name"])
+            if v is None:
+                continue
+            lo, hi = d["bounds"]
+            z = (math.log(v / lo) / math.log(hi / lo)) if d["log"] else (v - lo) / (hi - lo)
+            if z <= tolerance or z >= 1.0 - tolerance:
+                out.append(d["name"])
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         f = self.fit

@@ -123,8 +123,8 @@ class Diagnosis:
             self.calibration_ = calibrate(pb, self.baseline_["heldout"], self.heldout_effective_samples_,
                                           fit_budget_s=self.fit_budget_s, seed=self.seed)
         self.history_calibrated_: HistoryChoice | None = None
-        self.reference_ = self.baseline_  # what the candidates are scored against
-        self.reference_effective_samples_ = self.heldout_effective_samples_
+        self.calibrated_problem_: Problem | None = None
+        self._cal_n_eff = self.heldout_effective_samples_
         if self.calibration_.accepted:
             model_c = self.calibration_.model
             pbc = Problem(model_c, *blocks, rate_hz=self.rate_hz, history=pb.history)
@@ -137,12 +137,11 @@ class Diagnosis:
                 "heldout": pbc.summary(pbc.baseline_residuals(pbc.heldout)),
                 "all": pbc.summary(pbc.baseline_residuals(pbc.blocks)),
             }
-            self.reference_ = self.calibration_.baseline
-            self.reference_effective_samples_ = self._n_eff(pbc)
-            pb = pbc
+            self._cal_n_eff = self._n_eff(pbc)
+            self.calibrated_problem_ = pbc
         self.problem_ = pb
         t_cal_end = time.perf_counter()
-        # candidates
+        # candidates on the shipped model (missing physics alone)
         self.skipped_: list[dict] = []
         singles: list[Candidate] = []
         for eff in self.effects:
@@ -161,18 +160,17 @@ class Diagnosis:
         self._score(fits)
         self.pairs_tried_ = False
         best = max((f.heldout_reduction for f in fits if f.heldout_reduction is not None), default=None)
-        if self.pairs and best is not None and best < PAIR_TRIGGER and self.reference_["heldout"].excess_gap > 0:
+        if self.pairs and best is not None and best < PAIR_TRIGGER and self.baseline_["heldout"].excess_gap > 0:
             pair_fits = self._fit_pairs(fits)
             self._score(pair_fits)
             fits = fits + pair_fits
             self.pairs_tried_ = bool(pair_fits)
+        # parameter error and missing physics together: the singles refitted on the calibrated model
+        if self.calibrated_problem_ is not None:
+            fits = fits + self._fit_on_calibrated(fits)
         self.candidates_ = rank(fits)
-        cal = self.calibration_.baseline if self.calibration_.accepted else None
         self.verdict_: Verdict = decide(self.baseline_["all"], self.candidates_,
-                                        shipped_heldout=self.baseline_["heldout"],
-                                        calibrated_all=cal["all"] if cal else None,
-                                        calibrated_heldout=cal["heldout"] if cal else None,
-                                        calibration_reason=self.calibration_.reason)
+                                        shipped_heldout=self.baseline_["heldout"], calibration=self.calibration_)
         t_end = time.perf_counter()
         self.timing_ = {"total_s": t_end - t_start, "baseline_s": t_base - t_start,
                         "localization_s": t_cal - t_base, "calibration_s": t_cal_end - t_cal, "fit_s": t_end - t_fit,
@@ -205,14 +203,37 @@ class Diagnosis:
                 kernels_for(type(m))
                 m.rest_state(m.default_inputs())
 
-    def _score(self, fits: Sequence[Fit]) -> None:
-        before = self.reference_["heldout"]
+    def _score(self, fits: Sequence[Fit], calibrated: bool = False) -> None:
+        shipped = self.baseline_["heldout"]
+        before = self.calibration_.baseline["heldout"] if calibrated else shipped
+        n_eff = self._cal_n_eff if calibrated else self.heldout_effective_samples_
+        k_cal = len(self.model.uncertain) if calibrated else 0
         for f in fits:
             if f.status != "fitted" or f.heldout is None:
                 continue
+            f.fitted_on = "calibrated" if calibrated else "shipped"
             f.heldout_reduction, f.heldout_reduction_raw = reduction(before, f.heldout)
-            f.heldout_reduction_shipped = reduction(self.baseline_["heldout"], f.heldout)[0]
-            f.score = score(before, f.heldout, f.candidate.n_params, self.reference_effective_samples_)
+            f.score = score(before, f.heldout, f.candidate.n_params, n_eff)
+            f.heldout_reduction_shipped = reduction(shipped, f.heldout)[0]
+            f.score_shipped = score(shipped, f.heldout, f.candidate.n_params + k_cal, self.heldout_effective_samples_)
+
+    def _fit_on_calibrated(self, fits: Sequence[Fit]) -> list[Fit]:
+        """Every fitted single refitted on top of the calibrated model, started from its values.
+
+        All of them, not the best few on the shipped model: an effect whose fit on the shipped
+        model the parameter error spoils (seal leakage beside wrong friction levels) ranks low there.
+        """
+        good = [f for f in rank(fits) if f.status == "fitted" and f.score is not None
+                and len(f.candidate.effects) == 1]
+        if not good:
+            return []
+        bar = Progress(len(good), "on calibrated", enabled=self.progress)
+        out = fit_all(self.calibrated_problem_, [f.candidate for f in good], n_jobs=self.n_jobs,
+                      fit_budget_s=self.fit_budget_s, seed=self.seed + 200, starts=[f.values for f in good],
+                      progress=bar)
+        bar.close()
+        self._score(out, calibrated=True)
+        return out
 
     def _fit_pairs(self, fits: Sequence[Fit]) -> list[Fit]:
         good = [f for f in rank(fits) if f.status == "fitted" and f.score is not None
@@ -260,7 +281,9 @@ class Diagnosis:
                 "heldout_excess_gap": f.heldout.excess_gap if f.heldout else None,
                 "heldout_reduction": f.heldout_reduction,
                 "heldout_reduction_raw": f.heldout_reduction_raw,
+                "fitted_on": f.fitted_on,
                 "heldout_reduction_shipped": f.heldout_reduction_shipped,
+                "score_shipped": f.score_shipped,
                 "score": f.score,
                 "status": f.status,
                 "message": f.message,

@@ -97,6 +97,12 @@ class Fit:
     heldout_reduction: float | None = None
     heldout_reduction_raw: float | None = None
     score: float | None = None
+    #: "shipped": fitted on the shipped model; "calibrated": on top of the calibrated one
+    fitted_on: str = "shipped"
+    #: against the shipped model's baseline (= the two above for a fit on the shipped model); the
+    #: score then counts the calibrated parameters too, so hypotheses compare on one footing
+    heldout_reduction_shipped: float | None = None
+    score_shipped: float | None = None
     evaluations: int = 0
     seconds: float = 0.0
     fit_data_s: float = 0.0

@@ -33,19 +33,20 @@ Verdict:
 * ``unexplained``: no candidate does; the nearest one is named, never
   attributed.
 
-With a calibration (:mod:`~valve_emulators.gap.calibration`) the candidates
-are fitted on top of the calibrated model and their reductions are against
-its baseline; the shipped model's significance still decides
-``no_significant_gap``. Then:
+With a calibration (:mod:`~valve_emulators.gap.calibration`) three hypotheses
+compete on their held-out score *against the shipped model* (BIC, every
+fitted parameter counted): the best effect fitted on the shipped model
+(missing physics alone), the calibration alone (parameter error alone), and
+the best single effect refitted on top of the calibrated model (both). The
+shipped model's significance still decides ``no_significant_gap``. Then:
 
-* ``parameter_error``: calibration removes at least :data:`MIN_REDUCTION` of
-  the shipped model's held-out excess gap and no effect explains what is left
-  (the calibrated baseline is within the noise floor, by the same test as
-  ``no_significant_gap``, and no effect is decisive on it; or no effect
-  removes :data:`MIN_REDUCTION` of the calibrated model's excess gap with a
-  positive score): parameter error, no missing physics;
-* ``explained``: as above, on the calibrated baseline (which must itself be
-  beyond the noise floor, unless the effect is decisive).
+* ``parameter_error``: calibration alone scores highest and removes at least
+  :data:`MIN_REDUCTION` of the shipped model's held-out excess gap:
+  parameter error, no missing physics; ``confidence`` ``high`` when it removes
+  :data:`PARAMETER_CONFIDENCE` and no calibrated parameter sits at a bound;
+* ``explained``: an effect (alone, or on top of the calibration) scores
+  highest and removes :data:`MIN_REDUCTION` of the excess gap of the baseline
+  it was fitted on.
 
 Every verdict splits the shipped model's held-out excess gap ``E0`` into
 ``parameter_share = (E0 - E1) / E0`` (closed by calibration, ``E1`` the
@@ -58,6 +59,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -74,6 +76,10 @@ MIN_REDUCTION = 0.5
 HIGH_CONFIDENCE = 0.8
 #: pairs are tried when the best single effect removes less than this
 PAIR_TRIGGER = 0.8
+#: held-out reduction by calibration for a confident ``parameter_error`` (a
+#: wrong nominal value is closed almost entirely; an undeclared cause is mimicked
+#: only in part, as the EPVA's restricted inlet by its spring and damping: 81 %)
+PARAMETER_CONFIDENCE = 0.9
 #: another effect within this held-out reduction of the best makes it ambiguous
 AMBIGUITY = 0.05
 #: a held-out score (nats) this high is decisive evidence of a structured gap even
@@ -160,52 +166,12 @@ def _shares(e0: float, e1: float, e2: float) -> tuple[float | None, float | None
     return (e0 - e1) / e0, (e1 - e2) / e0, e2 / e0
 
 
-def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSummary | None = None,
-           calibrated_all: GapSummary | None = None, calibrated_heldout: GapSummary | None = None,
-           calibration_reason: str = "") -> Verdict:
-    """The verdict from the baseline's gap on all data and the scored fits.
-
-    ``all_data`` and ``shipped_heldout``: the shipped model's baseline.
-    ``calibrated_all`` / ``calibrated_heldout``: the calibrated model's, when a
-    calibration was accepted (the fits were then made on top of it).
-    """
-    sig, why = significant(all_data)
-    cal = calibrated_all is not None and calibrated_heldout is not None and shipped_heldout is not None
-    e0 = shipped_heldout.excess_gap if shipped_heldout is not None else 0.0
-    e1 = calibrated_heldout.excess_gap if cal else e0
-    ok = [f for f in fits if f.status == "fitted" and f.score is not None and f.heldout_reduction is not None]
-    ranked = sorted(ok, key=lambda f: -f.score)
-    nearest = None
-    if ranked:
-        by_red = max(ok, key=lambda f: f.heldout_reduction)
-        nearest = {"effect": _one_or_list(by_red.candidate.ids), "heldout_reduction": by_red.heldout_reduction,
-                   "score": by_red.score}
-    decisive = [f for f in ranked if f.score > DECISIVE_SCORE and f.heldout_reduction >= HIGH_CONFIDENCE]
-    if not sig and decisive:
-        sig = True
-        why += f"; but {decisive[0].label} scores {decisive[0].score:.0f} on held-out data"
-    if not sig:
-        return Verdict("no_significant_gap", nearest=nearest, calibrated=cal,
-                       reason=f"the baseline matches to the noise floor ({why})")
+def _best(fits: Sequence[Fit]) -> tuple[Fit | None, list[Fit]]:
+    """The explaining candidate among ``fits`` (one baseline) and every one that qualifies."""
+    ranked = sorted(fits, key=lambda f: -f.score)
     good = [f for f in ranked if f.score > 0 and f.heldout_reduction >= MIN_REDUCTION]
-    param_red = 1.0 - e1 / e0 if cal and e0 > 0 else 0.0
-    cal_sig = significant(calibrated_all)[0] if cal else True
-    if cal and not cal_sig and not decisive:
-        good = []  # what calibration leaves is noise: nothing for an effect to explain
     if not good:
-        ps, ms, us = _shares(e0, e1, e1)
-        if cal and param_red >= MIN_REDUCTION:
-            rest = ("the calibrated model matches to the noise floor" if not cal_sig else
-                    f"no effect removes {MIN_REDUCTION:.0%} of what it leaves with a positive score")
-            return Verdict("parameter_error", nearest=nearest, heldout_reduction=param_red, calibrated=True,
-                           parameter_share=ps, missing_physics_share=ms, unexplained_share=us,
-                           reason=f"parameter error, no missing physics: {calibration_reason}; {rest}")
-        best = nearest["heldout_reduction"] if nearest else None
-        return Verdict("unexplained", nearest=nearest, calibrated=cal, parameter_share=ps, missing_physics_share=ms,
-                       unexplained_share=us,
-                       reason=f"gap beyond noise ({why}) but no candidate removes {MIN_REDUCTION:.0%} of the held-out "
-                       f"excess gap with a positive score" + (f" (best {best:.0%})" if best is not None else "")
-                       + (f"; {calibration_reason}" if cal else ""))
+        return None, []
     top = good[0]
     singles = [f for f in good if len(f.candidate.effects) == 1]
     if len(top.candidate.effects) > 1 and singles:
@@ -213,25 +179,100 @@ def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSum
         s0 = singles[0]
         if not (top.score > s0.score and top.heldout_reduction >= s0.heldout_reduction + AMBIGUITY):
             top = s0
+    return top, good
+
+
+def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSummary | None = None,
+           calibration: Any = None) -> Verdict:
+    """The verdict from the baseline's gap on all data and the scored fits.
+
+    ``all_data`` and ``shipped_heldout``: the shipped model's baseline;
+    ``calibration``: a :class:`~valve_emulators.gap.calibration.CalibrationResult`
+    (used when accepted). Three hypotheses compete on their held-out score
+    against the shipped model (module docstring): the best effect on the
+    shipped model, calibration alone, the best effect on the calibrated model.
+    """
+    sig, why = significant(all_data)
+    cal = calibration if calibration is not None and calibration.accepted and calibration.baseline else None
+    e0 = shipped_heldout.excess_gap if shipped_heldout is not None else 0.0
+    e1 = cal.baseline["heldout"].excess_gap if cal is not None else e0
+    ok = [f for f in fits if f.status == "fitted" and f.score is not None and f.heldout_reduction is not None]
+    shipped = [f for f in ok if f.fitted_on == "shipped"]
+    on_cal = [f for f in ok if f.fitted_on == "calibrated"]
+    nearest = None
+    if ok:
+        by_red = max(ok, key=lambda f: f.heldout_reduction_shipped if f.heldout_reduction_shipped is not None
+                     else f.heldout_reduction)
+        nearest = {"effect": _one_or_list(by_red.candidate.ids), "heldout_reduction": by_red.heldout_reduction,
+                   "score": by_red.score, "fitted_on": by_red.fitted_on}
+    decisive = [f for f in sorted(ok, key=lambda f: -f.score)
+                if f.score > DECISIVE_SCORE and f.heldout_reduction >= HIGH_CONFIDENCE]
+    if not sig and decisive:
+        sig = True
+        why += f"; but {decisive[0].label} scores {decisive[0].score:.0f} on held-out data"
+    if not sig:
+        return Verdict("no_significant_gap", nearest=nearest, calibrated=False,
+                       reason=f"the baseline matches to the noise floor ({why})")
+    top_a, good_a = _best(shipped)
+    top_b, good_b = None, []
+    if cal is not None:
+        top_b, good_b = _best(on_cal)
+    options: list[tuple[float, str]] = []
+    if top_a is not None:
+        options.append((top_a.score_shipped if top_a.score_shipped is not None else top_a.score, "effect"))
+    if top_b is not None and top_b.score_shipped is not None:
+        options.append((top_b.score_shipped, "both"))
+    param_red = calibration.heldout_reduction if cal is not None else None
+    if cal is not None and param_red is not None and param_red >= MIN_REDUCTION:
+        options.append((cal.score, "parameters"))
+    ps, ms, us = _shares(e0, e1, e1) if cal is not None else _shares(e0, e0, e0)
+    if not options:
+        best = nearest["heldout_reduction"] if nearest else None
+        return Verdict("unexplained", nearest=nearest, calibrated=cal is not None, parameter_share=ps,
+                       missing_physics_share=ms, unexplained_share=us,
+                       reason=f"gap beyond noise ({why}) but no candidate removes {MIN_REDUCTION:.0%} of the held-out "
+                       f"excess gap with a positive score" + (f" (best {best:.0%})" if best is not None else "")
+                       + (f"; {calibration.reason}" if cal is not None else ""))
+    _, kind = max(options, key=lambda o: o[0])
+    if kind == "parameters":
+        rest = ("no effect explains what it leaves" if top_b is None else
+                f"{top_b.label} on top of it scores lower ({top_b.score_shipped:.1f})")
+        at_bound = calibration.at_bounds()
+        conf = "high" if param_red >= PARAMETER_CONFIDENCE and not at_bound else "low"
+        if at_bound:
+            rest += f"; {', '.join(at_bound)} at a bound"
+        return Verdict("parameter_error", nearest=nearest, heldout_reduction=param_red, calibrated=True,
+                       confidence=conf, parameter_share=ps, missing_physics_share=ms, unexplained_share=us,
+                       reason=f"parameter error, no missing physics: {calibration.reason}; {rest}")
+    top, good = (top_a, good_a) if kind == "effect" else (top_b, good_b)
     rivals = [f for f in good if f is not top and set(f.candidate.ids) != set(top.candidate.ids)
               and f.heldout_reduction >= top.heldout_reduction - AMBIGUITY
               and not set(f.candidate.ids) >= set(top.candidate.ids)]
     conf = "high" if top.heldout_reduction >= HIGH_CONFIDENCE and not rivals else "low"
     effs = top.candidate.effects
-    ps, ms, us = _shares(e0, e1, top.heldout.excess_gap)
     why_top = f"{top.label} removes {top.heldout_reduction:.0%} of the held-out excess gap (score {top.score:.1f})"
-    if cal and ps is not None:
+    if kind == "both":
+        ps, ms, us = _shares(e0, e1, top.heldout.excess_gap)
         why_top += (f" of the calibrated model; of the shipped model's, calibration (parameter error) closes "
                     f"{ps:.0%} and {top.label} (missing physics) {ms:.0%}")
+    else:
+        ps, ms, us = _shares(e0, e0, top.heldout.excess_gap)
+        if cal is not None:
+            why_top += f"; it scores higher alone ({top.score:.1f}) than with the calibration"
     return Verdict(
         "explained", effect=_one_or_list([e.id for e in effs]), signal=_one_or_list([e.signal for e in effs]),
         params=_one_or_list(top.values), uncertainty=_one_or_list(top.uncertainty),
         heldout_reduction=top.heldout_reduction, confidence=conf,
         family=_one_or_list([e.family for e in effs]), nearest=nearest,
-        ambiguous_with=[f.label for f in rivals], calibrated=cal, parameter_share=ps, missing_physics_share=ms,
-        unexplained_share=us, heldout_reduction_shipped=top.heldout_reduction_shipped, reason=why_top)
+        ambiguous_with=[f.label for f in rivals], calibrated=kind == "both", parameter_share=ps,
+        missing_physics_share=ms, unexplained_share=us, heldout_reduction_shipped=top.heldout_reduction_shipped,
+        reason=why_top)
 
 
 def rank(fits: Sequence[Fit]) -> list[Fit]:
-    """Fits by score, failed ones last."""
-    return sorted(fits, key=lambda f: (f.status != "fitted", -(f.score if f.score is not None else -np.inf)))
+    """Fits by held-out score against the shipped model (comparable across baselines), failed ones last."""
+    def key(f: Fit) -> tuple[bool, float]:
+        s = f.score_shipped if f.score_shipped is not None else f.score
+        return (f.status != "fitted", -(s if s is not None else -np.inf))
+
+    return sorted(fits, key=key)
