@@ -282,6 +282,7 @@ class Diagnosis:
                 "heldout_reduction": f.heldout_reduction,
                 "heldout_reduction_raw": f.heldout_reduction_raw,
                 "fitted_on": f.fitted_on,
+                "at_neutral": f.at_neutral,
                 "heldout_reduction_shipped": f.heldout_reduction_shipped,
                 "score_shipped": f.score_shipped,
                 "score": f.score,

@@ -48,6 +48,10 @@ from .replay import replay
 
 #: longest window (s) of a windowed fit
 WINDOW_S = 2.0
+#: a fit whose every parameter lies within this (normalised) distance of the value that switches
+#: its effect off is "at neutral": whatever it removes comes from the replay's numerics (a 0.1 ms
+#: input lag reshuffling the brake valve's chatter), not from the effect
+NEUTRAL_TOL = 0.02
 
 
 @dataclass(frozen=True)
@@ -107,6 +111,7 @@ class Fit:
     seconds: float = 0.0
     fit_data_s: float = 0.0
     status: str = "fitted"  # fitted | failed
+    at_neutral: bool = False  # every parameter at the value that switches the effect off (NEUTRAL_TOL)
     message: str = ""
     outputs: dict[int, np.ndarray] = field(default_factory=dict)  # recording index -> full outputs
 
@@ -431,6 +436,22 @@ def _data_starts(ev: Evaluator) -> list[list[dict[str, float]]]:
     return out
 
 
+def _neutral_z(ev: Evaluator) -> np.ndarray:
+    """Each fitted parameter's neutral value (:attr:`EffectParameter.neutral`) in the normalised space."""
+    ctx = ev.problem.context(0)
+    out = np.zeros(ev.k)
+    for i, (ei, name, lo, hi, log) in enumerate(ev.spec):
+        eff = ev.candidate.effects[ei]
+        p = next(q for q in eff.parameters if q.name == name)
+        v = p.neutral * eff._relative_scale(p, ctx)
+        if log:
+            out[i] = (0.0 if v <= lo else 1.0 if v >= hi
+                      else (math.log(v) - math.log(lo)) / (math.log(hi) - math.log(lo)))
+        else:
+            out[i] = min(max((v - lo) / (hi - lo), 0.0), 1.0)
+    return out
+
+
 def _fill(ev: Evaluator, partial: Sequence[dict[str, float]]) -> list[dict[str, float]]:
     """``partial`` values completed with mid-range values where missing."""
     mid = ev.values(np.full(ev.k, 0.5))
@@ -513,6 +534,7 @@ def fit_candidate(problem: Problem, candidate: Candidate, *, fit_budget_s: float
                     best = (zz, c, jj)
             z, _, jac = best
         fit.z = z
+        fit.at_neutral = bool(ev.k) and bool(np.all(np.abs(z - _neutral_z(ev)) <= NEUTRAL_TOL))
         fit.values = ev.values(z)
         fit.fit_data_s = ev.fit_data_s
         fit.outputs, predicted_noise = ev.full(fit.values)

@@ -169,7 +169,7 @@ def _shares(e0: float, e1: float, e2: float) -> tuple[float | None, float | None
 def _best(fits: Sequence[Fit]) -> tuple[Fit | None, list[Fit]]:
     """The explaining candidate among ``fits`` (one baseline) and every one that qualifies."""
     ranked = sorted(fits, key=lambda f: -f.score)
-    good = [f for f in ranked if f.score > 0 and f.heldout_reduction >= MIN_REDUCTION]
+    good = [f for f in ranked if f.score > 0 and f.heldout_reduction >= MIN_REDUCTION and not f.at_neutral]
     if not good:
         return None, []
     top = good[0]
@@ -206,7 +206,7 @@ def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSum
         nearest = {"effect": _one_or_list(by_red.candidate.ids), "heldout_reduction": by_red.heldout_reduction,
                    "score": by_red.score, "fitted_on": by_red.fitted_on}
     decisive = [f for f in sorted(ok, key=lambda f: -f.score)
-                if f.score > DECISIVE_SCORE and f.heldout_reduction >= HIGH_CONFIDENCE]
+                if f.score > DECISIVE_SCORE and f.heldout_reduction >= HIGH_CONFIDENCE and not f.at_neutral]
     if not sig and decisive:
         sig = True
         why += f"; but {decisive[0].label} scores {decisive[0].score:.0f} on held-out data"
