@@ -176,7 +176,7 @@ def write_report(diag: Diagnosis, directory: str | Path) -> list[Path]:
         if v["ambiguous_with"]:
             lines.append(f"- nearly as good: {', '.join(v['ambiguous_with'])}")
     elif v["status"] == "parameter_error":
-        lines.append(f"**parameter_error** (parameter error, no missing physics): {v['reason']}.")
+        lines.append(f"**parameter_error** ({v['confidence']} confidence): {v['reason']}.")
         for p in doc["calibration"]["parameters"]:
             pm = f" +/- {_num(p['uncertainty'], 2)}" if p.get("uncertainty") is not None else ""
             lines.append(f"- {p['name']} = {_num(p['fitted'])}{pm} {p['unit']} (shipped {_num(p['shipped'])})")
