@@ -40,6 +40,8 @@ def main() -> None:
     ap.add_argument("--move", action="append", default=[], metavar="NAME=VALUE",
                     help="truth: a declared uncertain parameter moved to VALUE (repeatable)")
     ap.add_argument("--no-calibrate", action="store_true", help="diagnose without the calibration step")
+    ap.add_argument("--calibration-set", default="identifiable", choices=("identifiable", "declared"),
+                    help="parameters calibration fits (as `gap --calibration-set`)")
     args = ap.parse_args()
 
     model = create(args.valve)
@@ -66,14 +68,16 @@ def main() -> None:
           f"truth {case.truth.label}" + (f" with {moved}" if moved else ""), flush=True)
     t0 = time.perf_counter()
     diag = Diagnosis(model, n_jobs=args.jobs, fit_budget_s=args.budget,
-                     calibrate=not args.no_calibrate).fit(case.train, case.heldout)
+                     calibrate=not args.no_calibrate,
+                     calibration_set=args.calibration_set).fit(case.train, case.heldout)
     wall = time.perf_counter() - t0
     v = diag.verdict_.to_dict()
     print(f"verdict {v['status']} {bm.predicted_label(v)} (confidence {v['confidence']}); "
           f"{len(diag.candidates_)} candidates fitted in {wall:.1f} s wall")
     t = diag.timing_
     print(f"history {diag.problem_.history}; calibration {diag.calibration_.status} "
-          f"({diag.calibration_.to_dict()['evaluations']} evaluations, {t['calibration_s']:.1f} s); "
+          f"({diag.calibration_.to_dict()['evaluations']} evaluations, {t['calibration_s']:.1f} s, "
+          f"parameters {', '.join(diag.calibration_.values or diag.calibration_.shipped) or '-'}); "
           f"baseline {t['baseline_s']:.1f} s, localisation {t['localization_s']:.1f} s, fits {t['fit_s']:.1f} s; "
           f"load average {os.getloadavg()[0]:.1f}")
 

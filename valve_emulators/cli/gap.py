@@ -39,6 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-pairs", action="store_true", help="do not try pairs of effects")
     p.add_argument("--no-calibrate", action="store_true",
                    help="do not calibrate the model's uncertain parameters before fitting effects")
+    p.add_argument("--calibration-set", default="identifiable", choices=("identifiable", "declared"),
+                   help="parameters calibration fits: identifiable = chosen on the training data by their sensitivity "
+                   "from every physical parameter with a plausible range (default); declared = the model's "
+                   "uncertain declarations (also benchmark --perturbed)")
     p.add_argument("--history", default="auto", choices=("auto", "rest", "from_below", "from_above", "from_full"),
                    help="state the traces start from: auto = chosen on the training data (default); rest = settled "
                    "at the first row")
@@ -87,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
         heldout = load(args.heldout, model, **can) if args.heldout else None
         diag = Diagnosis(model, effects, n_jobs=max(1, args.jobs), fit_budget_s=args.budget, pairs=not args.no_pairs,
                          train_fraction=args.train_fraction, progress=not args.quiet,
-                         calibrate=not args.no_calibrate, history=args.history).fit(train, heldout)
+                         calibrate=not args.no_calibrate, history=args.history,
+                         calibration_set=args.calibration_set).fit(train, heldout)
     except GapInputError as exc:
         return fail(str(exc))
     v = diag.verdict_
@@ -151,9 +156,11 @@ def _benchmark(args: argparse.Namespace) -> int:
             if not 0.0 <= lo <= hi <= 1.0:
                 return fail(f"--sigma {args.sigma!r}: need 0 <= LO <= HI <= 1")
             sigma = (lo, hi)
-        pres = benchmark.run_perturbed(valves, n_cases, args.seed, n_jobs=max(1, args.jobs), sigma=sigma, log=log)
+        pres = benchmark.run_perturbed(valves, n_cases, args.seed, n_jobs=max(1, args.jobs), sigma=sigma, log=log,
+                                       calibration_set=args.calibration_set)
         print(f"valve-emulators gap benchmark --perturbed {' '.join('--valve ' + v for v in valves)} "
-              f"--cases {n_cases} --seed {args.seed}" + (f" --sigma {args.sigma}" if args.sigma else ""))
+              f"--cases {n_cases} --seed {args.seed}" + (f" --sigma {args.sigma}" if args.sigma else "")
+              + (f" --calibration-set {args.calibration_set}" if args.calibration_set != "identifiable" else ""))
         print()
         print(pres.table())
         return 0

@@ -983,10 +983,12 @@ class PerturbedResult:
     baseline_noise_ratio: float | None = None
 
 
-def run_perturbed_case(case: PerturbedCase, *, n_jobs: int = 2, fit_budget_s: float = 8.0) -> PerturbedResult:
+def run_perturbed_case(case: PerturbedCase, *, n_jobs: int = 2, fit_budget_s: float = 8.0,
+                       calibration_set: str = "identifiable") -> PerturbedResult:
     model = create(case.valve)
     t0 = time.perf_counter()
-    diag = Diagnosis(model, n_jobs=n_jobs, fit_budget_s=fit_budget_s).fit(case.train, case.heldout)
+    diag = Diagnosis(model, n_jobs=n_jobs, fit_budget_s=fit_budget_s,
+                     calibration_set=calibration_set).fit(case.train, case.heldout)
     v = diag.verdict_.to_dict()
     named = named_effects(v)
     pred = "none" if v["status"] == "no_significant_gap" else ("+".join(sorted(named)) if named else v["status"])
@@ -1055,14 +1057,14 @@ class PerturbedBenchmarkResult:
 
 
 def run_perturbed(valves: Sequence[str] | None = None, n_cases: int = 24, seed: int = 0, *, n_jobs: int = 2,
-                  sigma: tuple[float, float] = SIGMA,
-                  log: Callable[[str], None] | None = None) -> PerturbedBenchmarkResult:
+                  sigma: tuple[float, float] = SIGMA, log: Callable[[str], None] | None = None,
+                  calibration_set: str = "identifiable") -> PerturbedBenchmarkResult:
     """Run the perturbed benchmark (``valve-emulators gap benchmark --perturbed``)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     results = []
     for valve in valves or sorted(VALVES):
         for case in perturbed_cases(valve, n_cases, seed, sigma=sigma):
-            r = run_perturbed_case(case, n_jobs=n_jobs)
+            r = run_perturbed_case(case, n_jobs=n_jobs, calibration_set=calibration_set)
             results.append(r)
             tr = case.truth
             vals = "; ".join(f"{e.id}: " + ", ".join(f"{k}={x:.3g}" for k, x in v.items()) for e, v in tr.effects)

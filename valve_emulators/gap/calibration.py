@@ -18,21 +18,58 @@ lets effect alone, calibration alone and both compete on the held-out data,
 and splits the held-out excess gap of the shipped model into the part
 calibration closes (parameter error), the part an effect closes beyond it
 (missing physics) and the rest.
+
+Which parameters (``calibration_set``). ``"declared"``: the model's
+``uncertain`` declarations, as above. ``"identifiable"`` (the default): chosen
+on the training data by :func:`identify` from every physical parameter with a
+plausible range (:func:`calibration_pool`: the declared ones with their bounds,
+every other scalar physical parameter within :data:`POOL_SPAN` of its shipped
+value and inside its plausible range; never a constant, a table, a
+regularisation constant or a parameter a catalogue effect sets). One forward
+difference per pool parameter (a 5 % step, one replay of at most
+:data:`SENSITIVITY_BUDGET_S` seconds of the fit windows each) gives the
+Jacobian of the noise-whitened residual in the normalised parameter space; its
+SVD ``J = U S V^T`` gives the directions the data can identify (``c s_i^2 >=``
+:data:`MIN_INFORMATION`, ``c = n_eff / n`` for correlated residuals: the
+direction is pinned to a tenth of its range, 1 sigma) and what each would
+remove from the training residual (Gauss-Newton: ``c (u_i . r)^2``, kept when
+above the BIC penalty ``log n_eff``). The at most :data:`MAX_DIRECTIONS` with
+the largest removal are mapped to as many parameters by QR with column
+pivoting of their ``V`` rows (Golub-Klema-Stewart subset selection), and those
+parameters are calibrated as above. No direction qualifies: the declared set.
 """
 
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..models.base import ValveModel
-from .baseline import GapSummary, Problem
-from .effects import EffectParameter, ParameterEffect
-from .fitting import Candidate, Fit, fit_candidate
+import numpy as np
+import scipy.linalg
+
+from ..models.base import UncertainParameter, ValveModel
+from .baseline import GapSummary, Problem, effective_samples
+from .effects import CATALOGUE, EffectParameter, ParameterEffect
+from .fitting import Candidate, Evaluator, Fit, fit_candidate
 
 #: least held-out excess-gap reduction for a calibration to be used
 MIN_GAIN = 0.05
+#: which parameters are calibrated: chosen on the data (default) or the model's declarations
+CALIBRATION_SETS = ("identifiable", "declared")
+#: an undeclared pool parameter is calibrated within shipped / SPAN .. shipped * SPAN (and its plausible range)
+POOL_SPAN = 1.5
+#: relative step of the sensitivity's forward differences
+SENSITIVITY_STEP = 0.05
+#: seconds of fit windows one sensitivity replay covers (bounds its cost: one replay per pool parameter)
+SENSITIVITY_BUDGET_S = 3.0
+#: most directions (= parameters) calibrated
+MAX_DIRECTIONS = 4
+#: least information ``c s_i^2`` of a kept direction (its 1-sigma uncertainty <= 1/sqrt of it, in range units)
+MIN_INFORMATION = 100.0
 
 
 class Calibration(ParameterEffect):
@@ -43,9 +80,9 @@ class Calibration(ParameterEffect):
     family = "parameter"
     source = "the model's `uncertain` declarations"
 
-    def __init__(self, model: ValveModel) -> None:
+    def __init__(self, model: ValveModel, parameters: Sequence[UncertainParameter] | None = None) -> None:
         super().__init__()
-        self.declared = tuple(model.uncertain)
+        self.declared = tuple(model.uncertain if parameters is None else parameters)
         self.parameters = tuple(EffectParameter(p.name, p.unit, p.source, p.lower, p.upper, log=p.log,
                                                 neutral=model.value(p.name)) for p in self.declared)
         self.targets = {p.name: (p.name, "set") for p in self.declared}
@@ -68,6 +105,8 @@ class CalibrationResult:
     fit: Fit | None = None
     heldout_reduction: float | None = None  # of the shipped held-out excess gap
     score: float | None = None
+    #: how the calibrated parameters were chosen (:func:`identify`; ``{"set": "declared"}`` otherwise)
+    selection: dict[str, Any] = field(default_factory=dict)
     #: the calibrated model's baseline (filled in by the diagnosis when accepted)
     baseline: dict[str, GapSummary] | None = None
     model: ValveModel | None = None
@@ -75,6 +114,11 @@ class CalibrationResult:
     @property
     def accepted(self) -> bool:
         return self.status == "accepted"
+
+    @property
+    def n_params(self) -> int:
+        """Number of calibrated parameters (counted in the BIC penalty)."""
+        return len(self.declared)
 
     def at_bounds(self, tolerance: float = 0.01) -> list[str]:
         """Calibrated parameters within ``tolerance`` of their (normalised) range from a bound."""
@@ -102,25 +146,166 @@ class CalibrationResult:
             "heldout_gap": f.heldout.gap if f is not None and f.heldout else None,
             "heldout_excess_gap": f.heldout.excess_gap if f is not None and f.heldout else None,
             "heldout_reduction": self.heldout_reduction, "score": self.score,
+            "selection": self.selection,
             "evaluations": f.evaluations if f is not None else 0,
             "fit_data_s": f.fit_data_s if f is not None else 0.0,
             "seconds": f.seconds if f is not None else 0.0,
         }
 
 
+def effect_targets() -> set[str]:
+    """Every model parameter a catalogue effect sets, scales or needs (calibration must not take its place)."""
+    out: set[str] = set()
+    for eff in CATALOGUE:
+        out |= set(eff.requires_parameters)
+        if isinstance(eff, ParameterEffect):
+            out |= {t for t, _ in eff.targets.values()}
+            for opts in eff.optional_targets.values():
+                out |= {t for t, _ in opts}
+    return out
+
+
+def calibration_pool(model: ValveModel) -> list[UncertainParameter]:
+    """The parameters :func:`identify` may choose from, with their calibration bounds.
+
+    The declared ``uncertain`` ones (their bounds), then every scalar, positive physical
+    parameter (:func:`~valve_emulators.gap.truths.physical_parameters`: not a constant of
+    nature, a reference value, a switch, a table or a regularisation constant) that no
+    catalogue effect sets, bounded to ``shipped / POOL_SPAN .. shipped * POOL_SPAN`` inside its
+    plausible range (log scale).
+    """
+    from .truths import physical_parameters
+
+    out = list(model.uncertain)
+    taken = {p.name for p in out} | effect_targets()
+    for name in physical_parameters(model):
+        par = model.parameters[name]
+        if name in taken or isinstance(par.value, list) or isinstance(par.value, bool):
+            continue
+        v = float(par.value)
+        if not (v > 0.0 and math.isfinite(v)):
+            continue
+        lo, hi = v / POOL_SPAN, v * POOL_SPAN
+        if par.plausible is not None:
+            lo, hi = max(lo, par.plausible[0]), min(hi, par.plausible[1])
+        if not lo < v < hi:
+            continue
+        out.append(UncertainParameter(name, par.unit, lo, hi, f"chosen by its sensitivity (shipped / {POOL_SPAN:g} .. x {POOL_SPAN:g}, "
+                                      "inside its plausible range)", log=True))
+    return out
+
+
+def _whitened_residual(ev: Evaluator, z: np.ndarray) -> np.ndarray:
+    """:meth:`Evaluator.residual` with every signal divided by its noise floor (in range units)."""
+    values = ev.values(z)
+    model = ev.model_for(values)
+    pb = ev.problem
+    parts = []
+    for w in ev.windows:
+        y = ev.outputs(values, w.rec, w.run_start, w.score_stop, model=model)
+        d = pb.residuals(pb.train[w.block], y, start=w.run_start, stop=w.score_stop)
+        for s_ in pb.signals:
+            r = d[s_][max(0, w.score_start - max(pb.train[w.block].start, w.run_start)):]
+            scale = max(pb.noise[s_] / pb.ranges[s_], 1e-9)
+            parts.append(np.where(np.isfinite(r), r, 0.0) / scale)
+    return np.concatenate(parts) if parts else np.zeros(1)
+
+
+def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIRECTIONS,
+             min_information: float = MIN_INFORMATION,
+             budget_s: float = SENSITIVITY_BUDGET_S) -> tuple[list[UncertainParameter], dict[str, Any]]:
+    """The parameters to calibrate on ``problem``'s training data, and how they were chosen (module doc).
+
+    Costs one replay of at most ``budget_s`` seconds of fit windows per pool parameter (plus one),
+    ``n_jobs`` at a time. Returns ``(parameters, selection)``; ``parameters`` is empty when no
+    direction is identifiable and worth its penalty.
+    """
+    t0 = time.perf_counter()
+    model = problem.model
+    pool = calibration_pool(model)
+    sel: dict[str, Any] = {"set": "identifiable", "pool": len(pool)}
+    if not pool:
+        return [], {**sel, "reason": "no parameter with a plausible range"}
+    cal = Calibration(model, pool)
+    ev = Evaluator(problem, Candidate((cal,)), fit_budget_s=budget_s)
+    z0 = ev.z_of([cal.shipped()])
+    r0 = _whitened_residual(ev, z0)
+    steps = np.zeros(len(pool))
+    for j, (p, q) in enumerate(zip(cal.parameters, pool)):
+        dz = (math.log1p(SENSITIVITY_STEP) / math.log(q.upper / q.lower) if q.log
+              else SENSITIVITY_STEP * abs(p.neutral) / (q.upper - q.lower))
+        steps[j] = dz if z0[j] + dz <= 1.0 else -dz  # away from the nearer bound
+
+    def column(j: int) -> np.ndarray | None:
+        z = z0.copy()
+        z[j] += steps[j]
+        try:
+            return (_whitened_residual(ev, z) - r0) / steps[j]
+        except Exception:  # a step the model refuses (validate): that parameter is not used
+            return None
+
+    if n_jobs > 1:
+        with ThreadPoolExecutor(max_workers=n_jobs) as pool_x:
+            cols = list(pool_x.map(column, range(len(pool))))
+    else:
+        cols = [column(j) for j in range(len(pool))]
+    ok = [j for j, c in enumerate(cols) if c is not None and np.all(np.isfinite(c))]
+    sel.update(replays=len(pool) + 1, window_s=round(ev.fit_data_s, 3))
+    if not ok:
+        return [], {**sel, "reason": "no finite sensitivity", "seconds": time.perf_counter() - t0}
+    jac = np.column_stack([cols[j] for j in ok])
+    m = max(r0.size, 1)
+    n_eff = effective_samples(r0 / max(float(np.std(r0)), 1e-300))
+    c = min(n_eff / m, 1.0)
+    u, sv, vt = np.linalg.svd(jac, full_matrices=False)
+    info = c * sv ** 2
+    gain = c * (u.T @ r0) ** 2
+    penalty = math.log(max(n_eff, 2.0))
+    keep = [i for i in range(len(sv)) if info[i] >= min_information and gain[i] >= penalty]
+    keep = sorted(keep, key=lambda i: -gain[i])[:max_directions]
+    sel.update(singular_values=[float(x) for x in sv[:8]], information=[float(x) for x in info[:8]],
+               gain=[float(x) for x in gain[:8]], penalty=penalty, directions=len(keep))
+    if not keep:
+        sel.update(reason="no direction identifiable above the noise and worth its penalty",
+                   seconds=time.perf_counter() - t0)
+        return [], sel
+    _q, _r, piv = scipy.linalg.qr(vt[keep, :], pivoting=True, mode="economic")
+    chosen = sorted(int(ok[j]) for j in piv[:len(keep)])
+    params = [pool[j] for j in chosen]
+    sel.update(chosen=[p.name for p in params], seconds=time.perf_counter() - t0,
+               reason=f"{len(keep)} of {len(sv)} directions identifiable (information >= {min_information:g}) "
+                      f"and worth their penalty")
+    return params, sel
+
+
 def calibrate(problem: Problem, shipped_heldout: GapSummary, n_eff: float, *, fit_budget_s: float = 8.0,
-              seed: int = 0) -> CalibrationResult:
-    """Fit ``problem.model``'s uncertain parameters on the training data and judge them on held-out data."""
+              seed: int = 0, calibration_set: str = "identifiable", n_jobs: int = 2) -> CalibrationResult:
+    """Fit ``problem.model``'s uncertain parameters on the training data and judge them on held-out data.
+
+    ``calibration_set``: ``"identifiable"`` chooses them with :func:`identify` (the declared ones
+    when no direction qualifies), ``"declared"`` takes ``ValveModel.uncertain``.
+    """
     from .verdict import reduction, score
 
+    if calibration_set not in CALIBRATION_SETS:
+        raise ValueError(f"unknown calibration set {calibration_set!r}; one of {', '.join(CALIBRATION_SETS)}")
     model = problem.model
-    if not model.uncertain:
-        return CalibrationResult("skipped", f"{type(model).__name__} declares no uncertain parameters")
-    cal = Calibration(model)
+    params: list[UncertainParameter] = []
+    selection: dict[str, Any] = {"set": "declared"}
+    if calibration_set == "identifiable":
+        params, selection = identify(problem, n_jobs=n_jobs)
+        if not params:
+            selection["fallback"] = "declared"
+    if not params:
+        params = list(model.uncertain)
+    if not params:
+        return CalibrationResult("skipped", f"{type(model).__name__} declares no uncertain parameters",
+                                 selection=selection)
+    cal = Calibration(model, params)
     declared = [p.describe() for p in cal.declared]
     shipped = cal.shipped()
     fit = fit_candidate(problem, Candidate((cal,)), fit_budget_s=fit_budget_s, seed=seed, start=[shipped])
-    out = CalibrationResult("failed", fit.message, declared, shipped, fit=fit)
+    out = CalibrationResult("failed", fit.message, declared, shipped, fit=fit, selection=selection)
     if fit.status != "fitted" or fit.heldout is None:
         return out
     out.values = dict(fit.values[0])
@@ -142,4 +327,5 @@ def calibrate(problem: Problem, shipped_heldout: GapSummary, n_eff: float, *, fi
     return out
 
 
-__all__ = ["Calibration", "CalibrationResult", "MIN_GAIN", "calibrate"]
+__all__ = ["CALIBRATION_SETS", "Calibration", "CalibrationResult", "MIN_GAIN", "calibrate", "calibration_pool",
+           "effect_targets", "identify"]

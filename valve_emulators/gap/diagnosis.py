@@ -64,6 +64,10 @@ class Diagnosis:
     calibrate:
         Calibrate the model's declared uncertain parameters (``ValveModel.uncertain``)
         before fitting effects (when the shipped model's gap is significant).
+    calibration_set:
+        Which parameters calibration fits: ``"identifiable"`` (chosen on the training data from
+        every physical parameter with a plausible range, :func:`~valve_emulators.gap.calibration.identify`)
+        or ``"declared"`` (the model's ``uncertain`` declarations).
     history:
         ``"auto"``: choose the history the traces start from on the training data
         (:mod:`~valve_emulators.gap.history`); or one of its kinds (``"rest"``:
@@ -73,7 +77,11 @@ class Diagnosis:
     def __init__(self, model: ValveModel, effects: Sequence[Effect] | None = None, *, n_jobs: int = 2,
                  fit_budget_s: float = 8.0, pairs: bool = True, train_fraction: float = 0.6, seed: int = 0,
                  progress: bool = False, rate_hz: float | None = None, calibrate: bool = True,
-                 history: str = "auto") -> None:
+                 history: str = "auto", calibration_set: str = "identifiable") -> None:
+        from .calibration import CALIBRATION_SETS
+
+        if calibration_set not in CALIBRATION_SETS:
+            raise ValueError(f"unknown calibration set {calibration_set!r}; one of {', '.join(CALIBRATION_SETS)}")
         if history != "auto" and history not in KINDS:
             raise ValueError(f"unknown history {history!r}; one of auto, {', '.join(KINDS)}")
         self.model = model
@@ -87,6 +95,7 @@ class Diagnosis:
         self.rate_hz = rate_hz
         self.calibrate = calibrate
         self.history = history
+        self.calibration_set = calibration_set
 
     # ------------------------------------------------------------------------------
     def fit(self, train: Recording, heldout: Recording | None = None) -> Diagnosis:
@@ -121,7 +130,8 @@ class Diagnosis:
             self.calibration_ = CalibrationResult("skipped", "the shipped model matches to the noise floor")
         else:
             self.calibration_ = calibrate(pb, self.baseline_["heldout"], self.heldout_effective_samples_,
-                                          fit_budget_s=self.fit_budget_s, seed=self.seed)
+                                          fit_budget_s=self.fit_budget_s, seed=self.seed,
+                                          calibration_set=self.calibration_set, n_jobs=self.n_jobs)
         self.history_calibrated_: HistoryChoice | None = None
         self.calibrated_problem_: Problem | None = None
         self._cal_n_eff = self.heldout_effective_samples_
@@ -207,7 +217,7 @@ class Diagnosis:
         shipped = self.baseline_["heldout"]
         before = self.calibration_.baseline["heldout"] if calibrated else shipped
         n_eff = self._cal_n_eff if calibrated else self.heldout_effective_samples_
-        k_cal = len(self.model.uncertain) if calibrated else 0
+        k_cal = self.calibration_.n_params if calibrated else 0
         for f in fits:
             if f.status != "fitted" or f.heldout is None:
                 continue

@@ -200,6 +200,11 @@ def write_report(diag: Diagnosis, directory: str | Path) -> list[Path]:
         for h in hist["candidates"]:
             lines.append(f"| {h['kind']} | {'same as rest' if h['train_sse'] is None else _num(h['train_sse'])} |")
     lines += ["", "## Calibration", "", f"**{cal['status']}**: {cal['reason']}.", ""]
+    sel = cal.get("selection") or {}
+    if sel.get("set") == "identifiable":
+        lines += [f"Parameters chosen by their sensitivity ({sel.get('pool', 0)} in the pool, "
+                  f"{sel.get('replays', 0)} replays of {sel.get('window_s', 0):g} s): {sel.get('reason', '')}"
+                  + ("; the declared set is used instead." if sel.get("fallback") else "."), ""]
     if cal["parameters"]:
         lines += ["| parameter | unit | bounds | shipped | fitted | 1 sigma | source |",
                   "|---|---|---|---|---|---|---|"]
