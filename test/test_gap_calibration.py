@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from valve_emulators.gap import Diagnosis, benchmark
+from valve_emulators.gap import Diagnosis, benchmark, calibration
 from valve_emulators.gap.effects import CATALOGUE, ParameterEffect, catalogue
 from valve_emulators.models import VALVES, create
 
@@ -47,19 +47,25 @@ def test_every_valve_declares_uncertain_parameters_with_bounds_and_a_source(valv
         assert p.lower < value < p.upper and not math.isclose(value, model.value(name))
 
 
+@pytest.mark.parametrize("calibration_set", ["declared", "identifiable"])
 @pytest.mark.parametrize("valve", sorted(MOVED))
-def test_a_parameter_error_only_truth_is_parameter_error_and_names_no_effect(valve):
+def test_a_parameter_error_only_truth_is_parameter_error_and_names_no_effect(valve, calibration_set):
     model = create(valve)
     truth = model.with_parameters(MOVED[valve])
     case = benchmark.make_case(truth, 0, None, np.random.default_rng(61))
-    diag = Diagnosis(model).fit(case.train, case.heldout)
+    diag = Diagnosis(model, calibration_set=calibration_set).fit(case.train, case.heldout)
     v = diag.verdict_
     assert v.status == "parameter_error", v.reason
     assert v.effect is None and v.confidence == "high"
     assert v.parameter_share >= 0.8 and v.missing_physics_share == 0.0, v.to_dict()
     cal = diag.to_dict()["calibration"]
     assert cal["status"] == "accepted" and cal["heldout_reduction"] >= 0.8
-    assert {p["name"] for p in cal["parameters"]} == {p.name for p in model.uncertain}
+    names = {p["name"] for p in cal["parameters"]}
+    if calibration_set == "declared":
+        assert names == {p.name for p in model.uncertain}
+    else:  # chosen by their sensitivity from the pool (test_gap_identify.py)
+        assert names <= {p.name for p in calibration.calibration_pool(model)}
+        assert len(names) == diag.calibration_.n_params <= calibration.MAX_DIRECTIONS
     # the shipped model's gap was well beyond the noise: this is not a clean case
     assert diag.baseline_["heldout"].excess_gap > 5.0 * diag.calibration_.baseline["heldout"].excess_gap
     # every candidate is scored against the calibrated baseline and, beside it, the shipped one

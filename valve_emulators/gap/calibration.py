@@ -28,15 +28,16 @@ value and inside its plausible range; never a constant, a table, a
 regularisation constant or a parameter a catalogue effect sets). One forward
 difference per pool parameter (a 5 % step, one replay of at most
 :data:`SENSITIVITY_BUDGET_S` seconds of the fit windows each) gives the
-Jacobian of the noise-whitened residual in the normalised parameter space; its
-SVD ``J = U S V^T`` gives the directions the data can identify (``c s_i^2 >=``
-:data:`MIN_INFORMATION`, ``c = n_eff / n`` for correlated residuals: the
-direction is pinned to a tenth of its range, 1 sigma) and what each would
-remove from the training residual (Gauss-Newton: ``c (u_i . r)^2``, kept when
-above the BIC penalty ``log n_eff``). The at most :data:`MAX_DIRECTIONS` with
-the largest removal are mapped to as many parameters by QR with column
-pivoting of their ``V`` rows (Golub-Klema-Stewart subset selection), and those
-parameters are calibrated as above. No direction qualifies: the declared set.
+Jacobian of the noise-whitened residual in the normalised parameter space.
+Parameters are then chosen greedily (forward selection, at most
+:data:`MAX_DIRECTIONS`): at each step the one that, with those already chosen,
+removes most of the linearised training residual (least squares on the chosen
+columns, ``c = n_eff / n`` for correlated residuals), kept only while the step
+removes more than the BIC penalty ``log n_eff`` and the chosen columns stay
+identifiable (``c s_min^2 >=`` :data:`MIN_INFORMATION`, ``s_min`` their smallest
+singular value: each direction they span is pinned to a tenth of its range, 1
+sigma). Those
+parameters are calibrated as above. None qualifies: the declared set.
 """
 
 from __future__ import annotations
@@ -49,7 +50,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 
 from ..models.base import UncertainParameter, ValveModel
 from .baseline import GapSummary, Problem, effective_samples
@@ -73,7 +73,7 @@ MIN_INFORMATION = 100.0
 
 
 class Calibration(ParameterEffect):
-    """The model's declared uncertain parameters as one fitted "effect" (``set`` targets)."""
+    """Parameters calibrated as one fitted "effect" (``set`` targets): the declared ones, or ``parameters``."""
 
     id = "calibration"
     title = "calibration of the uncertain nominal parameters"
@@ -190,8 +190,8 @@ def calibration_pool(model: ValveModel) -> list[UncertainParameter]:
             lo, hi = max(lo, par.plausible[0]), min(hi, par.plausible[1])
         if not lo < v < hi:
             continue
-        out.append(UncertainParameter(name, par.unit, lo, hi, f"chosen by its sensitivity (shipped / {POOL_SPAN:g} .. x {POOL_SPAN:g}, "
-                                      "inside its plausible range)", log=True))
+        why = f"undeclared: shipped / {POOL_SPAN:g} .. x {POOL_SPAN:g}, inside its plausible range"
+        out.append(UncertainParameter(name, par.unit, lo, hi, why, log=True))
     return out
 
 
@@ -218,7 +218,7 @@ def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIR
 
     Costs one replay of at most ``budget_s`` seconds of fit windows per pool parameter (plus one),
     ``n_jobs`` at a time. Returns ``(parameters, selection)``; ``parameters`` is empty when no
-    direction is identifiable and worth its penalty.
+    parameter is identifiable and worth its penalty.
     """
     t0 = time.perf_counter()
     model = problem.model
@@ -257,24 +257,47 @@ def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIR
     m = max(r0.size, 1)
     n_eff = effective_samples(r0 / max(float(np.std(r0)), 1e-300))
     c = min(n_eff / m, 1.0)
-    u, sv, vt = np.linalg.svd(jac, full_matrices=False)
-    info = c * sv ** 2
-    gain = c * (u.T @ r0) ** 2
+    sv = np.linalg.svd(jac, compute_uv=False)
     penalty = math.log(max(n_eff, 2.0))
-    keep = [i for i in range(len(sv)) if info[i] >= min_information and gain[i] >= penalty]
-    keep = sorted(keep, key=lambda i: -gain[i])[:max_directions]
-    sel.update(singular_values=[float(x) for x in sv[:8]], information=[float(x) for x in info[:8]],
-               gain=[float(x) for x in gain[:8]], penalty=penalty, directions=len(keep))
-    if not keep:
-        sel.update(reason="no direction identifiable above the noise and worth its penalty",
+    r2 = float(np.dot(r0, r0))
+    # greedy forward selection: the column that, with those chosen, removes most of the linearised
+    # training residual, while the chosen sub-Jacobian stays identifiable (its smallest singular value)
+    chosen_cols: list[int] = []
+    gains: list[float] = []
+    infos: list[float] = []
+    last = 0.0
+    for _step in range(max_directions):
+        best: tuple[float, float, int] | None = None
+        for j in range(jac.shape[1]):
+            if j in chosen_cols:
+                continue
+            a = jac[:, chosen_cols + [j]]
+            s_min = float(np.linalg.svd(a, compute_uv=False)[-1])
+            if c * s_min ** 2 < min_information:
+                continue
+            coef = np.linalg.lstsq(a, r0, rcond=None)[0]
+            res = r0 - a @ coef
+            g = c * (r2 - float(np.dot(res, res)))
+            if best is None or g > best[0]:
+                best = (g, c * s_min ** 2, j)
+        if best is None or best[0] - last < penalty:
+            break
+        chosen_cols.append(best[2])
+        gains.append(best[0])
+        infos.append(best[1])
+        last = best[0]
+    sel.update(singular_values=[float(x) for x in sv[:8]], information=[float(c * x ** 2) for x in sv[:8]],
+               gain=gains, chosen_information=infos, penalty=penalty, directions=len(chosen_cols))
+    if not chosen_cols:
+        sel.update(reason="no parameter identifiable above the noise and worth its penalty",
                    seconds=time.perf_counter() - t0)
         return [], sel
-    _q, _r, piv = scipy.linalg.qr(vt[keep, :], pivoting=True, mode="economic")
-    chosen = sorted(int(ok[j]) for j in piv[:len(keep)])
+    chosen = sorted(int(ok[j]) for j in chosen_cols)
     params = [pool[j] for j in chosen]
     sel.update(chosen=[p.name for p in params], seconds=time.perf_counter() - t0,
-               reason=f"{len(keep)} of {len(sv)} directions identifiable (information >= {min_information:g}) "
-                      f"and worth their penalty")
+               reason=f"{len(chosen)} of {len(ok)} parameters chosen: each removes more than its penalty "
+                      f"({penalty:.1f}) of the linearised training residual, together identifiable "
+                      f"(information >= {min_information:g})")
     return params, sel
 
 
@@ -293,7 +316,10 @@ def calibrate(problem: Problem, shipped_heldout: GapSummary, n_eff: float, *, fi
     params: list[UncertainParameter] = []
     selection: dict[str, Any] = {"set": "declared"}
     if calibration_set == "identifiable":
-        params, selection = identify(problem, n_jobs=n_jobs)
+        try:
+            params, selection = identify(problem, n_jobs=n_jobs)
+        except Exception as exc:  # the sensitivity could not be computed: the declared set, reported
+            params, selection = [], {"set": "identifiable", "reason": f"{type(exc).__name__}: {exc}"}
         if not params:
             selection["fallback"] = "declared"
     if not params:
