@@ -33,7 +33,7 @@ def test_the_pool_is_the_declared_and_the_physical_parameters_within_their_plaus
         if p.name in declared:
             continue
         par = model.parameters[p.name]
-        assert p.name not in forbidden, p.name
+        assert p.name not in forbidden and not p.name.endswith("_initial"), p.name
         assert not isinstance(par.value, list)
         v = float(par.value)
         assert p.log and p.lower < v < p.upper, (p.name, p.lower, v, p.upper)
@@ -63,7 +63,7 @@ def test_an_undeclared_parameter_error_is_found_by_name_and_called_parameter_err
     assert not set(UNDECLARED) & {p.name for p in model.uncertain}
     truth = model.with_parameters(UNDECLARED)
     case = benchmark.make_case(truth, 0, None, np.random.default_rng(72))
-    diag = Diagnosis(model, pairs=False).fit(case.train, case.heldout)
+    diag = Diagnosis(model, pairs=False, calibration_set="identifiable").fit(case.train, case.heldout)
     cal = diag.to_dict()["calibration"]
     sel = cal["selection"]
     assert sel["set"] == "identifiable" and "fallback" not in sel, sel
@@ -77,8 +77,8 @@ def test_an_undeclared_parameter_error_is_found_by_name_and_called_parameter_err
     assert fitted == pytest.approx(UNDECLARED["armature_damping"], rel=0.1)
     # the BIC penalty counts the calibrated parameters actually fitted
     assert diag.calibration_.n_params == len(chosen)
-    # switched off: the declared three (which mimic it through the spool's gains)
-    declared = Diagnosis(model, pairs=False, calibration_set="declared").fit(case.train, case.heldout)
+    # the default: the declared three (which mimic it through the spool's gains)
+    declared = Diagnosis(model, pairs=False).fit(case.train, case.heldout)
     dcal = declared.to_dict()["calibration"]
     assert {p["name"] for p in dcal["parameters"]} == {p.name for p in model.uncertain}
     assert dcal["selection"] == {"set": "declared"}

@@ -39,10 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-pairs", action="store_true", help="do not try pairs of effects")
     p.add_argument("--no-calibrate", action="store_true",
                    help="do not calibrate the model's uncertain parameters before fitting effects")
-    p.add_argument("--calibration-set", default="identifiable", choices=("identifiable", "declared"),
-                   help="parameters calibration fits: identifiable = chosen on the training data by their sensitivity "
-                   "from every physical parameter with a plausible range (default); declared = the model's "
-                   "uncertain declarations (also benchmark --perturbed)")
+    p.add_argument("--calibration-set", default="declared", choices=("declared", "identifiable"),
+                   help="parameters calibration fits: declared = the model's uncertain declarations (default); "
+                   "identifiable = chosen on the training data by their sensitivity from every physical parameter "
+                   "with a plausible range (also benchmark --perturbed)")
     p.add_argument("--history", default="auto", choices=("auto", "rest", "from_below", "from_above", "from_full"),
                    help="state the traces start from: auto = chosen on the training data (default); rest = settled "
                    "at the first row")
@@ -160,7 +160,7 @@ def _benchmark(args: argparse.Namespace) -> int:
                                        calibration_set=args.calibration_set)
         print(f"valve-emulators gap benchmark --perturbed {' '.join('--valve ' + v for v in valves)} "
               f"--cases {n_cases} --seed {args.seed}" + (f" --sigma {args.sigma}" if args.sigma else "")
-              + (f" --calibration-set {args.calibration_set}" if args.calibration_set != "identifiable" else ""))
+              + (f" --calibration-set {args.calibration_set}" if args.calibration_set != "declared" else ""))
         print()
         print(pres.table())
         return 0

@@ -984,7 +984,7 @@ class PerturbedResult:
 
 
 def run_perturbed_case(case: PerturbedCase, *, n_jobs: int = 2, fit_budget_s: float = 8.0,
-                       calibration_set: str = "identifiable") -> PerturbedResult:
+                       calibration_set: str = "declared") -> PerturbedResult:
     model = create(case.valve)
     t0 = time.perf_counter()
     diag = Diagnosis(model, n_jobs=n_jobs, fit_budget_s=fit_budget_s,
@@ -1058,7 +1058,7 @@ class PerturbedBenchmarkResult:
 
 def run_perturbed(valves: Sequence[str] | None = None, n_cases: int = 24, seed: int = 0, *, n_jobs: int = 2,
                   sigma: tuple[float, float] = SIGMA, log: Callable[[str], None] | None = None,
-                  calibration_set: str = "identifiable") -> PerturbedBenchmarkResult:
+                  calibration_set: str = "declared") -> PerturbedBenchmarkResult:
     """Run the perturbed benchmark (``valve-emulators gap benchmark --perturbed``)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     results = []

@@ -20,7 +20,7 @@ calibration closes (parameter error), the part an effect closes beyond it
 (missing physics) and the rest.
 
 Which parameters (``calibration_set``). ``"declared"``: the model's
-``uncertain`` declarations, as above. ``"identifiable"`` (the default): chosen
+``uncertain`` declarations, as above. ``"identifiable"`` (opt-in): chosen
 on the training data by :func:`identify` from every physical parameter with a
 plausible range (:func:`calibration_pool`: the declared ones with their bounds,
 every other scalar physical parameter within :data:`POOL_SPAN` of its shipped
@@ -58,8 +58,8 @@ from .fitting import Candidate, Evaluator, Fit, fit_candidate
 
 #: least held-out excess-gap reduction for a calibration to be used
 MIN_GAIN = 0.05
-#: which parameters are calibrated: chosen on the data (default) or the model's declarations
-CALIBRATION_SETS = ("identifiable", "declared")
+#: which parameters are calibrated: the model's declarations (default) or chosen on the data
+CALIBRATION_SETS = ("declared", "identifiable")
 #: an undeclared pool parameter is calibrated within shipped / SPAN .. shipped * SPAN (and its plausible range)
 POOL_SPAN = 1.5
 #: relative step of the sensitivity's forward differences
@@ -170,7 +170,8 @@ def calibration_pool(model: ValveModel) -> list[UncertainParameter]:
 
     The declared ``uncertain`` ones (their bounds), then every scalar, positive physical
     parameter (:func:`~valve_emulators.gap.truths.physical_parameters`: not a constant of
-    nature, a reference value, a switch, a table or a regularisation constant) that no
+    nature, a reference value, a switch, a table or a regularisation constant; not an initial
+    state ``*_initial``: that is the history's, :mod:`~valve_emulators.gap.history`) that no
     catalogue effect sets, bounded to ``shipped / POOL_SPAN .. shipped * POOL_SPAN`` inside its
     plausible range (log scale).
     """
@@ -180,7 +181,7 @@ def calibration_pool(model: ValveModel) -> list[UncertainParameter]:
     taken = {p.name for p in out} | effect_targets()
     for name in physical_parameters(model):
         par = model.parameters[name]
-        if name in taken or isinstance(par.value, list) or isinstance(par.value, bool):
+        if name in taken or name.endswith("_initial") or isinstance(par.value, (list, bool)):
             continue
         v = float(par.value)
         if not (v > 0.0 and math.isfinite(v)):
@@ -302,7 +303,7 @@ def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIR
 
 
 def calibrate(problem: Problem, shipped_heldout: GapSummary, n_eff: float, *, fit_budget_s: float = 8.0,
-              seed: int = 0, calibration_set: str = "identifiable", n_jobs: int = 2) -> CalibrationResult:
+              seed: int = 0, calibration_set: str = "declared", n_jobs: int = 2) -> CalibrationResult:
     """Fit ``problem.model``'s uncertain parameters on the training data and judge them on held-out data.
 
     ``calibration_set``: ``"identifiable"`` chooses them with :func:`identify` (the declared ones

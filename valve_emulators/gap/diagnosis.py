@@ -65,9 +65,9 @@ class Diagnosis:
         Calibrate the model's declared uncertain parameters (``ValveModel.uncertain``)
         before fitting effects (when the shipped model's gap is significant).
     calibration_set:
-        Which parameters calibration fits: ``"identifiable"`` (chosen on the training data from
-        every physical parameter with a plausible range, :func:`~valve_emulators.gap.calibration.identify`)
-        or ``"declared"`` (the model's ``uncertain`` declarations).
+        Which parameters calibration fits: ``"declared"`` (the model's ``uncertain`` declarations,
+        the default) or ``"identifiable"`` (chosen on the training data from every physical
+        parameter with a plausible range, :func:`~valve_emulators.gap.calibration.identify`).
     history:
         ``"auto"``: choose the history the traces start from on the training data
         (:mod:`~valve_emulators.gap.history`); or one of its kinds (``"rest"``:
@@ -77,7 +77,7 @@ class Diagnosis:
     def __init__(self, model: ValveModel, effects: Sequence[Effect] | None = None, *, n_jobs: int = 2,
                  fit_budget_s: float = 8.0, pairs: bool = True, train_fraction: float = 0.6, seed: int = 0,
                  progress: bool = False, rate_hz: float | None = None, calibrate: bool = True,
-                 history: str = "auto", calibration_set: str = "identifiable") -> None:
+                 history: str = "auto", calibration_set: str = "declared") -> None:
         from .calibration import CALIBRATION_SETS
 
         if calibration_set not in CALIBRATION_SETS:
