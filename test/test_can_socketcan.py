@@ -179,6 +179,13 @@ def start_rig(namespaces: list[str], logs, command_timeout_s: float | None = Non
             assert ecu.wait_status(inst.namespace, lambda r: not r.stale and not r.fault, START_TIMEOUT), (
                 f"{inst.namespace}: no live status frame\n{bridge.output() if bridge else ''}\n"
                 + "\n".join(n.output() for n in nodes))
+            # live status frames need only the node's outputs; its commands and timers need its executor,
+            # whose 1 Hz /diagnostics shows it runs and is discovered here (a guest run once had the outputs
+            # flowing and neither a command taking effect nor a /diagnostics message for 13 s)
+            node = f"{inst.namespace}/{inst.valve}"
+            assert probe.wait_for(lambda node=node: node_status(probe, 0.0, node) is not None, START_TIMEOUT), (
+                f"{node}: no /diagnostics within {START_TIMEOUT:g} s although its status frames are live\n"
+                + "\n".join(n.output() for n in nodes))
     except BaseException:
         stop_rig(rig, check=False)
         raise
