@@ -373,3 +373,58 @@ def test_outputs_in_flight_from_a_dead_node_do_not_clear_stale_on_either_path(ri
     clock.t += 0.06  # the hold is over: the restarted node's outputs clear it
     bridge.update_status(BRAKE, "delivery_pressure", 2.3e5)
     assert not bridge.status_flags(BRAKE)["stale"]
+
+
+def test_the_supervision_step_says_when_its_next_deadline_is(channel):
+    """The supervision thread sleeps until the soonest timeout, not a fixed few milliseconds."""
+    from valve_emulators.can.bridge import MIN_SUPERVISE_S
+
+    config = load().select([BRAKE])
+    inst = config.instance(BRAKE)
+    clock, link = Clock(), RecordingLink()
+    bridge = CanBridge(config, link, interface="virtual", channel=channel, clock=clock)
+    bridge.supervise()
+    bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        assert bridge.supervise() == pytest.approx(bridge.supervise_period_s), "nothing due before the bus poll"
+        send(bus, config, command(config, counter=1, pedal_travel=0.004))
+        assert wait(lambda: len(link.calls) == 1)
+        t_valid = clock.t
+        clock.t = t_valid + inst.command_timeout_s - 0.01
+        assert bridge.supervise() == pytest.approx(0.01 + MIN_SUPERVISE_S), "wakes just past the command timeout"
+        assert not bridge.status_flags(BRAKE)["fault"]
+        clock.t += 0.01 + MIN_SUPERVISE_S
+        due = bridge.supervise()
+        assert bridge.status_flags(BRAKE)["fault"]
+        assert due == pytest.approx(bridge.instances[0].failsafe_every), "the fail-safe is repeated every cycle"
+    finally:
+        bus.shutdown()
+        bridge.stop()
+
+
+def test_the_supervision_thread_wakes_per_deadline_while_commands_arrive_in_time(channel):
+    """Commands every DBC cycle for 1.5 s: the thread wakes for the bus poll, not every few ms (before: 5 ms)."""
+    config = load().select([BRAKE])
+    inst = config.instance(BRAKE)
+    link = RecordingLink()
+    bridge = CanBridge(config, link, interface="virtual", channel=channel)
+    bus = can.Bus(interface="virtual", channel=channel)
+    bridge.start()
+    try:
+        t0 = time.monotonic()
+        w0 = bridge.supervision_wakes
+        c = 0
+        while time.monotonic() - t0 < 1.5:
+            send(bus, config, command(config, counter=c % 16, pedal_travel=0.002))
+            c += 1
+            time.sleep(inst.command.cycle_s)
+        span = time.monotonic() - t0
+        wakes = bridge.supervision_wakes - w0
+        timeouts = bridge.counters()["timeouts"][BRAKE]
+        # each command timeout (a starved sender) adds the fail-safe repetitions until the next frame
+        allowed = 1.5 * span / bridge.supervise_period_s + 5 + timeouts * (inst.command_timeout_s / 0.01 + 2)
+        assert wakes <= allowed, f"{wakes} supervision wakes in {span:.2f} s ({timeouts} command timeouts)"
+        assert bridge.counters()["valid"][BRAKE] == c
+    finally:
+        bridge.stop()
+        bus.shutdown()

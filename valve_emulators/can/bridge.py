@@ -35,7 +35,12 @@ process without ROS.
   ``command_timeout_s`` publishes the instance's fail-safe command (repeated
   every command cycle) and sets the status ``Fault`` bit; no valve output
   for ``output_timeout_s`` sets ``Stale``; the :class:`~.bus.BusSupervisor`
-  re-opens the bus after faults;
+  re-opens the bus after faults. The thread sleeps until the soonest of
+  these deadlines (each :meth:`supervise` returns it), at most
+  ``supervise_period_s`` (the bus-state poll), and is woken early by what
+  moves a deadline forward (a held command, a fault report, a flag to push):
+  a valve whose commands arrive in time costs it a wake per timeout span,
+  not one every few milliseconds;
 * :meth:`diagnostics`: frames in/out per ID, drops by reason, bus state,
   latency percentiles.
 """
@@ -58,6 +63,8 @@ from .frames import DROP_REASONS, ID_CONFLICT, UNKNOWN_ID, FrameDecoder, FrameEn
 from .mapping import BridgeConfig, FrameConfig, InstanceConfig
 
 OK_LEVEL, WARN_LEVEL, ERROR_LEVEL = 0, 1, 2
+#: the shortest sleep of the supervision thread (s): deadlines closer than this are met this late
+MIN_SUPERVISE_S = 0.0005
 
 
 class ValveLink(Protocol):
@@ -148,6 +155,7 @@ class _Listener(can.Listener):
 
     def on_error(self, exc: Exception) -> None:
         self.bridge.supervisor.report_fault(exc)
+        self.bridge.wake()
         time.sleep(0.05)  # the notifier retries at once; do not spin on a dead socket
 
 
@@ -164,6 +172,9 @@ class CanBridge:
         Interface up/down probe; default: sysfs for SocketCAN, none otherwise.
     clock, wallclock:
         Monotonic clock (timeouts) and the clock of frame timestamps (latency).
+    supervise_period_s:
+        The supervision thread's longest sleep (how often the bus state is
+        polled); timeouts are met at their own deadlines in between.
     """
 
     def __init__(
@@ -178,7 +189,7 @@ class CanBridge:
         link_probe: Callable[[], bool | None] | None = None,
         clock: Callable[[], float] = time.monotonic,
         wallclock: Callable[[], float] = time.time,
-        supervise_period_s: float = 0.005,
+        supervise_period_s: float = 0.05,
         backoff_initial_s: float = 0.1,
         backoff_max_s: float = 5.0,
         transmit: str = "periodic",
@@ -224,6 +235,8 @@ class CanBridge:
         self._bus: can.BusABC | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._wake = threading.Event()  # a deadline moved forward: supervise now
+        self.supervision_wakes = 0
         # statistics
         self.frames_in: dict[str, int] = {}
         self.drops: dict[str, int] = {r: 0 for r in DROP_REASONS}
@@ -255,17 +268,29 @@ class CanBridge:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
         self.supervisor.close()
 
     def _run(self) -> None:
-        while not self._stop.wait(self.supervise_period_s):
+        due = self.supervise_period_s
+        while True:
+            self._wake.wait(due)
+            if self._stop.is_set():
+                return
+            self._wake.clear()  # before supervising: a wake during it is not lost
+            self.supervision_wakes += 1
             try:
-                self.supervise()
+                due = self.supervise()
             except Exception as exc:  # never let the supervision thread die
                 self.supervisor.report_fault(exc)
+                due = MIN_SUPERVISE_S
+
+    def wake(self) -> None:
+        """Run the supervision step now (a deadline moved forward, a fault to handle)."""
+        self._wake.set()
 
     def _on_up(self, bus: can.BusABC) -> None:
         self._bus = bus
@@ -352,17 +377,22 @@ class CanBridge:
                 return
             inst.valid += 1
             inst.last_valid = now
+            wake = False
             if inst.timed_out:
                 inst.timed_out = False
                 for st in inst.statuses:
                     st.encoder.set_flag(FAULT, False)
                     st.dirty = True
+                wake = self.transmit == "periodic"  # the flag goes out with the supervision step's push
             if self.coalesce and now - inst.last_forward < inst.min_forward_s:
-                inst.held.update(values)  # flushed by the next frame or supervision step after the gap
+                wake |= not inst.held  # the supervision step after the gap flushes them (or the next frame)
+                inst.held.update(values)
                 inst.coalesced += 1
                 out = {}
             else:
                 out = self._to_forward(inst, {**inst.held, **values}, now)
+        if wake:
+            self._wake.set()
         if out:
             self.link.publish_command(inst.config, out, t_recv_ns)
         if msg.timestamp:
@@ -523,8 +553,13 @@ class CanBridge:
             st.last_push_wall = self.wallclock()
 
     # -- supervision (one thread) -----------------------------------------------------------
-    def supervise(self, now: float | None = None) -> None:
-        """Bus state, command timeouts (fail-safe), stale outputs, pending pushes."""
+    def supervise(self, now: float | None = None) -> float:
+        """Bus state, command timeouts (fail-safe), stale outputs, pending pushes.
+
+        Returns the time (s) until the soonest deadline of these, between
+        :data:`MIN_SUPERVISE_S` and ``supervise_period_s``: when the next
+        supervision step is due.
+        """
         self.supervisor.poll()
         now = self.clock() if now is None else now
         failsafe: list[_Instance] = []
@@ -561,6 +596,23 @@ class CanBridge:
                 for st in inst.statuses:
                     if st.dirty:
                         self._push(st)
+        return self._next_due(self.clock())
+
+    def _next_due(self, now: float) -> float:
+        """Seconds until the soonest supervision deadline (see :meth:`supervise`)."""
+        due = self.supervise_period_s
+        with self._lock:
+            for inst in self.instances:
+                cfg = inst.config
+                if inst.held and not inst.timed_out:
+                    due = min(due, inst.last_forward + inst.min_forward_s - now)
+                if inst.timed_out:
+                    due = min(due, inst.last_failsafe + inst.failsafe_every - now)
+                else:  # just past the timeout: `>` in supervise
+                    due = min(due, inst.last_valid + cfg.command_timeout_s - now + MIN_SUPERVISE_S)
+                if not inst.stale:
+                    due = min(due, inst.last_output + cfg.output_timeout_s - now + MIN_SUPERVISE_S)
+        return max(due, MIN_SUPERVISE_S)
 
     # -- reporting ------------------------------------------------------------------------
     def status_flags(self, namespace: str) -> dict[str, bool]:

@@ -244,8 +244,7 @@ class ValveNode(Node):
         config = load_mapping(self.get_parameter("can_mapping").value or None).select([instance])
         ns = config.instances[0].namespace
         bridge = CanBridge(config, RuntimeLink({ns: self.runtime}), interface=interface, channel=channel,
-                           transmit=transmit_mode(interface), align_status_s=status_alignment_s(self.runtime.rate_hz),
-                           supervise_period_s=0.01)
+                           transmit=transmit_mode(interface), align_status_s=status_alignment_s(self.runtime.rate_hz))
         for warning in connect_runtime(bridge, ns, self.runtime):
             self.get_logger().warn(warning)
         bridge.start()
