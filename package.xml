@@ -7,7 +7,7 @@
   <maintainer email="dev@valve-emulators.invalid">valve_emulators developers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- one key per import of the package (test/test_dependencies.py checks them); README, Dependencies -->
+  <!-- one key per import of the package (test/test_dependencies.py checks them); docs/dependencies.md -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

@@ -18,7 +18,7 @@ NODES = [
     "can_bridge_node = valve_emulators.nodes.can_bridge_node:main",
 ]
 
-#: what every command needs (README, Dependencies)
+#: what every command needs (docs/dependencies.md)
 INSTALL_REQUIRES = [
     "numpy>=1.26",
     "scipy>=1.11",

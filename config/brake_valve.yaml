@@ -37,7 +37,7 @@
       # -- friction (eqs. 3.11, 3.13) -----------------------------------------
       piston_friction: 22.4      # [N] Appendix B: b3 = 5 lbf ("based on random guess")
       poppet_friction: 22.4      # [N] Appendix B: b2 = 5 lbf ("based on random guess")
-      friction_sharpness: 10.0   # [s/m] Appendix B listing: atan(10 f); the text of eqs. 3.11/3.13 says 100 (see README, both reproduce the thesis)
+      friction_sharpness: 10.0   # [s/m] Appendix B listing: atan(10 f); the text of eqs. 3.11/3.13 says 100 (see docs/validation.md, both reproduce the thesis)
       # -- gas and lines -------------------------------------------------------
       atmospheric_pressure: 101325.35313383999  # [Pa] Appendix B: P0 = 14.696 psia
       gas_temperature: 295.37222222222226       # [K] Appendix B: T = 531.67 degR (72 degF lab)

@@ -70,7 +70,7 @@ def test_demo_in_process_needs_no_ros(tmp_path, capsys):
 def test_the_rig_emulates_the_offline_physics_on_a_short_run(tmp_path):
     """demo --check on 8 s of the default rig's brake valves, EHPVs and servo valve: every status frame
     against `simulate` of the recorded commands. The 30 s demo is graded at 1 % of each signal's range
-    (README: met for these valves, missed for the EPVA); 8 s is graded at 2 %, since the brake valve's
+    (docs/realtime.md: met for these valves, missed for the EPVA); 8 s is graded at 2 %, since the brake valve's
     delivery flow spans only a fifth of its 30 s range in the first 8 s (1.2-1.4 % in two runs here)."""
     from valve_emulators import demo
 

@@ -27,7 +27,7 @@ import can
 
 from .bus import open_python_can_bus
 
-#: the suffixes the README documents (python-can knows more: .csv, .trc, .db, .mf4, .txt and .gz of each)
+#: the suffixes docs/can.md documents (python-can knows more: .csv, .trc, .db, .mf4, .txt and .gz of each)
 LOG_SUFFIXES = (".log", ".asc", ".blf")
 
 

@@ -401,7 +401,7 @@ class BrakeValve(ValveModel):
         supply line capacitance carries the supply pressure less the supply
         chamber's e38_0. We charge it the same way for the actual supply
         pressure. Eq. 2.6 puts C33 and C38 in series on one flow, so this
-        split is kept through the settling (see README, "where it is wrong").
+        split is kept through the settling (see docs/validation.md, "Where the models are wrong").
         """
         p = self.parameter_vector()
         c33, c36, c37, c38, *_ = derived(p)

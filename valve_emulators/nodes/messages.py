@@ -1,4 +1,6 @@
-"""The standard messages a scalar signal travels in, and the QoS of the topics (no custom .msg packages: see README).
+"""The standard messages a scalar signal travels in, and the QoS of the topics.
+
+No custom .msg packages: they do not build against the PyPI wheels (docs/dependencies.md).
 
 Absolute pressures (unit Pa) go as ``sensor_msgs/FluidPressure`` (stamped,
 variance 0 = not estimated); every other signal, a signed pressure
