@@ -150,12 +150,14 @@ def test_demo_can_log_needs_the_can_bus(tmp_path):
     assert not (tmp_path / "bus.log").exists()
 
 
-def test_the_readme_s_cansend_line_is_a_valid_brake_valve_command():
+@pytest.mark.parametrize("doc", ["README.md", "docs/can.md"])
+def test_the_docs_cansend_line_is_a_valid_brake_valve_command(doc):
+    """The 'try it' line of the README and its original in docs/can.md: pedal 4 mm, supply 928 700 Pa."""
     import re
     from pathlib import Path
 
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
-    frame_id, data = re.search(r"`cansend vcan0 ([0-9A-F]{3})#([0-9A-F]{16})`", readme).groups()
+    text = (Path(__file__).resolve().parent.parent / doc).read_text()
+    frame_id, data = re.search(r"`cansend vcan0 ([0-9A-F]{3})#([0-9A-F]{16})`", text).groups()
     inst = load().instance("/brake_valve")
     assert int(frame_id, 16) == inst.command.frame_id
     values, reason = FrameDecoder(inst.command).decode(bytes.fromhex(data))
