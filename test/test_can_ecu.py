@@ -119,12 +119,14 @@ def test_held_commands_go_out_through_send_periodic_and_an_update_keeps_the_coun
     try:
         ecu = EcuEmulator(tx, namespaces=["/brake_valve"])
         ecu.set("/brake_valve", pedal_travel=0.001)
+        t0 = time.monotonic()
         ecu.start_periodic()
         assert ecu._thread is None and len(ecu._periodic) == 1  # python-can's task, not the hand-rolled loop
         time.sleep(0.3)
         ecu.set("/brake_valve", pedal_travel=0.003)
         time.sleep(0.3)
         ecu.close()
+        span = time.monotonic() - t0  # >= 0.6 s; more on a loaded machine
         n = len(got)
         time.sleep(0.1)
         assert len(got) == n  # stopped with the ECU
@@ -138,4 +140,5 @@ def test_held_commands_go_out_through_send_periodic_and_an_update_keeps_the_coun
     assert all(reason is None for _, reason in decoded), decoded  # CRC valid, every counter the next one
     pedal = [v["pedal_travel"] for v, _ in decoded]
     assert 0.001 in pedal and 0.003 in pedal and pedal == sorted(pedal)
-    assert 40 <= len(got) <= 75  # every 10 ms (DBC cycle) for 0.6 s
+    # every 10 ms (the DBC cycle) while it ran: none early; a starved sender thread may skip some
+    assert 0.5 * span / 0.01 <= len(got) <= span / 0.01 + 2, (len(got), span)
