@@ -134,7 +134,8 @@ def test_sinks_get_the_newest_tick_at_their_rate_on_the_grid(brake):
         time.sleep(1.0)
     finally:
         runtime.stop()
-    assert 80 <= len(seen) <= 102
+    first_s = [t for t in seen if t <= 1.0]  # model time: a loaded machine oversleeps the 1 s
+    assert 80 <= len(first_s) <= 102, len(first_s)
     ticks = np.round(np.array(seen) * 1000.0).astype(int)
     assert np.all(np.diff(seen) > 0)
     slots = ticks // 10
@@ -189,7 +190,7 @@ def test_the_runtimes_of_a_process_share_one_output_thread_and_each_gets_its_rat
         a.stop()
         b.stop()
     assert 80 <= len([t for t, _ in seen["a"] if t <= 1.0]) <= 102
-    assert 40 <= n_b <= 52
+    assert 40 <= len([t for t, _ in seen["b"] if t <= 1.0]) <= 52
     threads = {name for log in seen.values() for _, name in log}
     assert threads == {"valve-output"}, threads
     for t in (0.5, 1.0):  # the thread ends with its last runtime and starts again with the next one
