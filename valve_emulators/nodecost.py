@@ -10,6 +10,11 @@ its rate). Over ``--seconds`` the report gives, side by side from one run:
   node's ``/diagnostics`` ``model_cpu_percent``);
 * the anchor: an empty rclpy node process (one 1 Hz timer, spinning), i.e. what
   ROS itself costs a process on this machine;
+* the wake floor: a process running only the real-time loop's deadline sleep
+  at the node's rate (:mod:`.stepper.floor`, no model, no ROS), i.e. what
+  waking at every tick costs on this machine (a VM's timer wake-ups are not
+  free: ~13 us of CPU each at 1 kHz on the development machine);
+* what is left beside all three (process - model - wake floor - anchor);
 * the same valve node as its own CAN endpoint (``can_interface:=virtual``:
   status frames every cycle, to nobody), its threads and resident memory.
 
@@ -28,6 +33,13 @@ from pathlib import Path
 
 from .rig.supervisor import executable
 
+_WAKE_LOOP = """
+import sys, time
+from valve_emulators.stepper.floor import Floor
+Floor(float(sys.argv[1])).start()
+time.sleep(1e9)
+"""
+
 _EMPTY_NODE = """
 import rclpy
 rclpy.init()
@@ -40,6 +52,15 @@ except BaseException:
 """
 
 GOALS = {"brake_valve": 3.0, "epva": 12.0}
+
+
+def _rate_hz(valve: str) -> float:
+    """The node's default tick rate (its parameter file), as ``ros2 run`` starts it."""
+    from .models import create
+
+    model = create(valve)
+    nd = model.node_defaults
+    return float(nd["rate_hz"].value) if "rate_hz" in nd else float(model.default_rate_hz)
 
 
 def _cpu_s(pid: int) -> float:
@@ -104,26 +125,29 @@ def main(argv: list[str]) -> int:
             ns = f"/cost_{os.getpid()}"
             base = executable(f"{valve}_node") + ["--ros-args", "-r", f"__ns:={ns}"]
             name = f"{ns}/{valve}"
+            wake = measure([sys.executable, "-c", _WAKE_LOOP, repr(_rate_hz(valve))], args.seconds, args.warmup,
+                           None, monitor)
             idle = measure(base, args.seconds, args.warmup, name, monitor)
             can = measure(base + ["-p", "can_interface:=virtual", "-p", "can_channel:=cost",
                                   "-p", f"can_instance:=/{valve}"], args.seconds, args.warmup, name, monitor)
-            rows.append((valve, idle, can))
+            rows.append((valve, wake, idle, can))
     finally:
         monitor.close()
     print(f"idle node cost, {args.seconds:g} s each, one process per node ({os.cpu_count()} CPUs, load average "
           f"{os.getloadavg()[0]:.2f}); % of one core\n")
-    print("| node | process CPU % | model compute % (floor) | empty rclpy node % (anchor) | threads | RSS MB "
-          "| goal |")
-    print("|---|---|---|---|---|---|---|")
-    print(f"| empty rclpy node | {anchor['cpu']:.2f} | - | {anchor['cpu']:.2f} | {anchor['threads']} | "
+    print("| node | process CPU % | model compute % (floor) | deadline loop at its rate % (wake floor) "
+          "| empty rclpy node % (anchor) | left beside them % | threads | RSS MB | goal |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    print(f"| empty rclpy node | {anchor['cpu']:.2f} | - | - | {anchor['cpu']:.2f} | - | {anchor['threads']} | "
           f"{anchor['rss_mb']:.0f} | - |")
     missed = False
-    for valve, idle, can in rows:
+    for valve, wake, idle, can in rows:
         goal = GOALS.get(valve)
         ok = "-" if goal is None else f"<= {goal:g} %: {'met' if idle['cpu'] <= goal else 'missed'}"
         missed |= goal is not None and idle["cpu"] > goal
-        print(f"| {valve}_node, topics only | {idle['cpu']:.2f} | {idle['model']:.2f} | {anchor['cpu']:.2f} | "
-              f"{idle['threads']} | {idle['rss_mb']:.0f} | {ok} |")
-        print(f"| {valve}_node, own CAN endpoint (virtual, no ECU) | {can['cpu']:.2f} | {can['model']:.2f} | "
-              f"{anchor['cpu']:.2f} | {can['threads']} | {can['rss_mb']:.0f} | - |")
+        for label, row, note in ((f"{valve}_node, topics only", idle, ok),
+                                 (f"{valve}_node, own CAN endpoint (virtual, no ECU)", can, "-")):
+            left = row["cpu"] - row["model"] - wake["cpu"] - anchor["cpu"]
+            print(f"| {label} | {row['cpu']:.2f} | {row['model']:.2f} | {wake['cpu']:.2f} | {anchor['cpu']:.2f} | "
+                  f"{left:.2f} | {row['threads']} | {row['rss_mb']:.0f} | {note} |")
     return 1 if missed else 0
