@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 import uuid
 
 import pytest
@@ -12,7 +11,6 @@ rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rcl_interfaces.msg import ParameterType  # noqa: E402
 from rclpy.exceptions import ParameterException  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import ReliabilityPolicy, qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
@@ -21,6 +19,7 @@ from std_msgs.msg import Float64  # noqa: E402
 from valve_emulators.models import model_class  # noqa: E402
 from valve_emulators.nodes.messages import message_type  # noqa: E402
 from valve_emulators.params import ParameterError, check_bridge_setting  # noqa: E402
+from valve_emulators.spun import SpunContext  # noqa: E402
 from valve_emulators.testing import Probe  # noqa: E402
 
 NS = "/conv"
@@ -31,25 +30,13 @@ class _Spun:
     """A node of its own context, spun in a thread (timers run: diagnostics, subscriber refresh)."""
 
     def __init__(self, make) -> None:
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = make(self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._running = True
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self._running and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
+        self._spun = SpunContext(spin_timeout_s=0.05)
+        self.context = self._spun.context
+        self.node = self._spun.add(make(self.context))
+        self._spun.start()
 
     def close(self) -> None:
-        self._running = False
-        self._thread.join(timeout=5)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
+        self._spun.close()
 
 
 @pytest.fixture(scope="module")

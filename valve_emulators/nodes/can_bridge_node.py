@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import os
 import sys
-import threading
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -214,31 +213,22 @@ class BridgeThread:
     def __init__(self, **parameters: Any) -> None:
         from rclpy.parameter import Parameter
 
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        from ..spun import SpunContext
+
+        self._spun = SpunContext(spin_timeout_s=0.05, thread_name="can-bridge-node")
+        self.context = self._spun.context
+        self.executor = self._spun.executor
         overrides = [Parameter(k, value=str(v) if k in ("mapping_file", "dbc_file") else v)
                      for k, v in parameters.items()]
-        self.node = CanBridgeNode(context=self.context, parameter_overrides=overrides)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._running = True
-        self._thread = threading.Thread(target=self._spin, name="can-bridge-node", daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self._running and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
+        self.node = self._spun.add(CanBridgeNode(context=self.context, parameter_overrides=overrides))
+        self._spun.start()
 
     @property
     def bridge(self) -> CanBridge:
         return self.node.bridge
 
     def stop(self) -> None:
-        self._running = False
-        self._thread.join(timeout=5.0)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
+        self._spun.close()
 
 
 def main(argv: list[str] | None = None) -> int:

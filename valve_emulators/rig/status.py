@@ -27,31 +27,21 @@ class DiagnosticsMonitor:
     """An rclpy participant that keeps the newest diagnostics per node (own thread)."""
 
     def __init__(self, node_name: str = "rig_supervisor") -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
+        from std_msgs.msg import String
 
-        self._rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(node_name, context=self.context)
+        from ..spun import SpunContext
+
+        self._spun = SpunContext(spin_timeout_s=0.1)
+        self.context = self._spun.context
+        self.executor = self._spun.executor
+        self.node = self._spun.create_node(node_name)
         self.status: dict[str, NodeStatus] = {}
         self._lock = threading.Lock()
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
-        from std_msgs.msg import String
-
         self._string = String
         self._down_pub = self.node.create_publisher(String, NODE_DOWN_TOPIC, 10)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._running = True
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self._running and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.1)
+        self._spun.start()
 
     def _on_diag(self, msg: Any) -> None:
         now = time.monotonic()
@@ -81,11 +71,7 @@ class DiagnosticsMonitor:
         self._down_pub.publish(self._string(data=namespace))
 
     def close(self) -> None:
-        self._running = False
-        self._thread.join(timeout=5)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self._rclpy.try_shutdown(context=self.context)
+        self._spun.close()
 
 
 def table(sup: Supervisor, monitor: DiagnosticsMonitor | None) -> list[str]:

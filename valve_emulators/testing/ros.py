@@ -104,26 +104,17 @@ class Probe:
 
     def __init__(self, name: str = "probe", namespace: str = "", domain_id: int | None = None) -> None:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
+
+        from ..spun import SpunContext
 
         self.rclpy = rclpy
-        self.context = rclpy.Context()
-        # no signal handlers: Ctrl-C stays the test runner's, and none is left installed at exit
-        # (rclpy's handler thread left joinable at interpreter exit aborts the process)
-        rclpy.init(context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(name, namespace=namespace or None, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        self._spun = SpunContext(domain_id=domain_id, spin_timeout_s=0.05)
+        self.context = self._spun.context
+        self.executor = self._spun.executor
+        self.node = self._spun.create_node(name, namespace)
         self.lock = threading.Lock()
         self.messages: dict[str, list[tuple[float, Any]]] = {}
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._running = True
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self._running and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
+        self._spun.start()
 
     def subscribe(self, msg_type: type, topic: str, callback: Callable[[float, Any], None] | None = None) -> Any:
         """Record ``topic`` (receive time ``time.monotonic()``, message); or hand each to ``callback``."""
@@ -179,11 +170,7 @@ class Probe:
         return self.node.get_clock().now().nanoseconds * 1e-9
 
     def close(self) -> None:
-        self._running = False
-        self._thread.join(timeout=5)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.context)
+        self._spun.close()
 
 
 def diagnostics_values(msg: Any) -> dict[str, str]:
