@@ -14,6 +14,7 @@ import uuid
 import pytest
 import yaml
 
+pytestmark = pytest.mark.ros  # starts ROS nodes: not in tools/test --fast
 rclpy = pytest.importorskip("rclpy")
 
 import can  # noqa: E402

@@ -184,6 +184,7 @@ def test_an_implausible_physics_update_on_a_running_brake_node_is_refused(name, 
     assert plan.model.value("D4") == 0.07 and plan.settings == {"rate_hz": 500.0}
 
 
+@pytest.mark.ros
 def test_the_node_answers_a_refused_update_with_successful_false_and_the_reason():
     rclpy = pytest.importorskip("rclpy")
     from rclpy.parameter import Parameter

@@ -7,6 +7,7 @@ import time
 import pytest
 import yaml
 
+pytestmark = pytest.mark.ros  # starts ROS nodes: not in tools/test --fast
 rclpy = pytest.importorskip("rclpy")
 
 from rclpy.parameter import Parameter  # noqa: E402

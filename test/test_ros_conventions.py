@@ -7,6 +7,7 @@ import uuid
 
 import pytest
 
+pytestmark = pytest.mark.ros  # starts ROS nodes: not in tools/test --fast
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402

@@ -6,6 +6,7 @@ import time
 
 import pytest
 
+pytestmark = pytest.mark.ros  # starts ROS nodes: not in tools/test --fast
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
