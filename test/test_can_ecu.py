@@ -30,6 +30,7 @@ def test_choose_bus_says_what_it_chose():
         assert interface == "virtual" and "no SocketCAN vcan0" in why and "modprobe vcan" in why
 
 
+@pytest.mark.slow
 def test_ecu_cli_drives_a_local_brake_valve_and_prints_its_status():
     proc = subprocess.run([sys.executable, "-m", "valve_emulators", "ecu", "brake_valve", "--local",
                            "--interface", "virtual", "--channel", "ecu-cli-test", "--value", "0.00508",

@@ -119,6 +119,7 @@ def test_recorder_logs_a_local_valve_s_bus_and_the_ecu_s_frames_replay(tmp_path)
     assert all(decoder.decode(m.data)[1] is None for m in sent)  # valid CRC, counters in sequence
 
 
+@pytest.mark.slow
 def test_ecu_cli_records_the_bus_and_replays_its_commands(tmp_path):
     def ecu(*extra: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "valve_emulators", "ecu", "brake_valve", "--local",

@@ -163,6 +163,7 @@ def test_old_files_without_units_are_read_as_si(tmp_path):
     assert load(both, model).measured["delivery_pressure"].size == len(y)
 
 
+@pytest.mark.slow
 def test_demo_csv_to_simulate_to_gap_round_trip(tmp_path, capsys):
     model = create("brake_valve")
     out = tmp_path / "demo"

@@ -13,6 +13,8 @@ from valve_emulators.demo import SCRIPTS
 from valve_emulators.models import VALVES, create
 from valve_emulators.simulate import read_csv
 
+pytestmark = pytest.mark.slow  # runs the demo
+
 
 def test_every_valve_has_a_demo_script():
     assert set(SCRIPTS) == set(VALVES)

@@ -91,6 +91,7 @@ def third_party_imports() -> dict[str, set[str]]:
     return found
 
 
+@pytest.mark.slow
 def test_every_third_party_import_is_a_declared_requirement_and_a_rosdep_key():
     lit = setup_literals()
     declared = closure(lit["INSTALL_REQUIRES"] + [r for reqs in lit["EXTRAS_REQUIRE"].values() for r in reqs])
@@ -131,6 +132,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("group, extras", [("console_scripts", ["ros"]), ("pytest11", ["test"])])
 def test_every_entry_point_imports_with_what_it_declares(group, extras):
     """Each entry point's module in a fresh interpreter; everything it pulls in is declared for it."""

@@ -21,6 +21,7 @@ def _slide(force, t_end=0.2):
     return solve_ivp(f, (0.0, t_end), [0.0, 0.0, 0.0], method="Radau", rtol=1e-8, atol=1e-12).y[:, -1]
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_lugre_sticks_below_the_breakaway_force():
     """At 80 % of the breakaway force: a presliding displacement (~40 um), then no creep."""

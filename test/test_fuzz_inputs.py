@@ -28,6 +28,8 @@ from valve_emulators.params import NODE_SETTINGS, ParameterError, ParameterFile,
 from valve_emulators.rig.config import RigError, parse_rig
 from valve_emulators.simulate import TraceError, check_inputs, read_csv
 
+pytestmark = pytest.mark.slow  # hypothesis: seconds per test
+
 EXAMPLES = {"csv": 300, "csv_bytes": 500, "set": 500, "params": 400, "params_text": 500, "rig": 300,
             "update": 500, "can": 700}
 

@@ -15,6 +15,8 @@ from valve_emulators.gap import Diagnosis, benchmark
 from valve_emulators.gap.effects import catalogue
 from valve_emulators.models import create
 
+pytestmark = pytest.mark.slow  # the gap benchmark: minutes
+
 #: (valve, effect id, seed): one per kind of augmentation (input, output, physics)
 CASES = [
     ("brake_valve", "input_lag", 11),

@@ -47,6 +47,7 @@ def test_every_valve_declares_uncertain_parameters_with_bounds_and_a_source(valv
         assert p.lower < value < p.upper and not math.isclose(value, model.value(name))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("calibration_set", ["declared", "identifiable"])
 @pytest.mark.parametrize("valve", sorted(MOVED))
 def test_a_parameter_error_only_truth_is_parameter_error_and_names_no_effect(valve, calibration_set):
@@ -74,6 +75,7 @@ def test_a_parameter_error_only_truth_is_parameter_error_and_names_no_effect(val
     assert {f.fitted_on for f in fitted} <= {"shipped", "calibrated"}
 
 
+@pytest.mark.slow
 def test_a_parameter_error_plus_an_effect_names_the_effect_and_reports_both_shares():
     model = create("brake_valve")
     truth = model.with_parameters({"piston_friction": 35.0, "delivery_volume": 6.5e-4})

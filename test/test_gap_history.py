@@ -115,6 +115,7 @@ def test_lead_ins_end_at_the_first_row_and_rest_has_none():
         lead_in(model, "sideways", u, 1000.0)
 
 
+@pytest.mark.slow
 def test_the_diagnosis_reports_the_history_and_names_no_effect_for_a_mid_history_start():
     """End to end: the shipped model itself, cut mid-history: the start-up is history, not an effect.
 

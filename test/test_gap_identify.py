@@ -58,6 +58,7 @@ def test_the_shipped_model_needs_no_parameter():
 UNDECLARED = {"armature_damping": 1.5e-3 * 1.4}
 
 
+@pytest.mark.slow
 def test_an_undeclared_parameter_error_is_found_by_name_and_called_parameter_error():
     model = create("servo_valve")
     assert not set(UNDECLARED) & {p.name for p in model.uncertain}

@@ -27,6 +27,7 @@ def csv_pair(case, tmp_path_factory):
     return save_csv(case.train, d / "train.csv", model), save_csv(case.heldout, d / "heldout.csv", model)
 
 
+@pytest.mark.slow
 def test_csv_with_heldout_gives_documented_json_and_a_report(csv_pair, tmp_path, capsys):
     train, heldout = csv_pair
     out = tmp_path / "gap.json"
@@ -152,6 +153,7 @@ def test_unusable_input_exits_2_with_a_message(tmp_path, capsys):
         load(tmp_path / "missing.csv", create("brake_valve"))
 
 
+@pytest.mark.slow
 def test_gap_benchmark_command_prints_the_confusion_table(capsys):
     assert main(["gap", "benchmark", "--valve", "servo_valve", "--cases", "2", "--seed", "3", "--quiet"]) == 0
     out = capsys.readouterr().out

@@ -16,6 +16,8 @@ import pytest
 from valve_emulators.gap import Diagnosis, benchmark
 from valve_emulators.models import create
 
+pytestmark = pytest.mark.slow  # module fixture and tests run the out-of-catalogue gap cases
+
 
 @pytest.fixture(scope="module")
 def diagnosis():

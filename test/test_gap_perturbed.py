@@ -106,6 +106,7 @@ def test_the_scorer_needs_both_effects_of_a_two_effect_truth():
     assert not benchmark.score_perturbed(outside, high)["honest"]
 
 
+@pytest.mark.slow
 def test_a_fixed_seed_subset_runs_and_is_scored_against_the_goals():
     res = benchmark.run_perturbed(["servo_valve"], 3, 2026, log=lambda s: None)
     kinds = [r.case.truth.kind for r in res.results]
@@ -124,6 +125,7 @@ def test_a_fixed_seed_subset_runs_and_is_scored_against_the_goals():
     assert res.table().startswith("| truth \\ verdict |")
 
 
+@pytest.mark.slow
 def test_the_command_line_switch_runs_the_perturbed_benchmark(capsys):
     from valve_emulators.cli import main
 

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-pytestmark = pytest.mark.ros  # starts ROS nodes: not in tools/test --fast
+pytestmark = [pytest.mark.ros, pytest.mark.slow]  # starts ROS node processes: not in tools/test --fast
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402

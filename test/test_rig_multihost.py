@@ -97,7 +97,7 @@ if __name__ == "__main__":
 
 
 # -- the test ------------------------------------------------------------------------------------------
-pytestmark = pytest.mark.ros  # starts ROS nodes: not in tools/test --fast
+pytestmark = [pytest.mark.ros, pytest.mark.slow]  # starts ROS node processes: not in tools/test --fast
 rclpy = pytest.importorskip("rclpy")
 
 import yaml  # noqa: E402

@@ -148,6 +148,7 @@ _plain_cell = st.one_of(st.floats().map(repr),
                         st.text(alphabet="0123456789+-.eE", max_size=6))
 
 
+@pytest.mark.slow
 @settings(max_examples=400, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(rows=st.lists(st.lists(_plain_cell, min_size=1, max_size=4), min_size=1, max_size=8),

@@ -74,6 +74,7 @@ class FirstOrderLag(_Toy):
     atol_fraction = 1e-10
 
 
+@pytest.mark.slow
 def test_stiff_van_der_pol_matches_radau():
     """mu = 1000 relaxation oscillator: eigenvalues to -2000 1/s against a 10 ms tick."""
     model = VanDerPol([1000.0])
@@ -85,6 +86,7 @@ def test_stiff_van_der_pol_matches_radau():
     assert np.abs(y[:, 0] - ref.y[0]).max() < 1e-4
 
 
+@pytest.mark.slow
 def test_an_input_edge_inside_a_tick_is_applied_at_its_time():
     """x' = (u - x)/tau, u steps 0 -> 1 at t = 0.3 ms inside a 1 ms tick: exact solution known."""
     tau = 2e-3
@@ -104,6 +106,7 @@ def brake():
     return create("brake_valve")
 
 
+@pytest.mark.slow
 def test_brake_valve_matches_a_tight_radau_reference_on_the_4_rad_s_experiment(brake):
     """Max delivery-pressure error < 0.1 psi over the ramp and the first full cycle (0-3 s).
 
