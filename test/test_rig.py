@@ -76,6 +76,7 @@ def _zombie_segments() -> int:
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("rclpy") is None, reason="needs rclpy")
 def test_a_killed_node_is_restarted_and_the_rest_of_the_rig_keeps_its_rate(tmp_path):
     from valve_emulators.rig.status import DiagnosticsMonitor
@@ -118,6 +119,7 @@ def test_a_killed_node_is_restarted_and_the_rest_of_the_rig_keeps_its_rate(tmp_p
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("rclpy") is None, reason="needs rclpy")
 def test_up_stops_cleanly_on_sigterm_without_orphans(tmp_path):
     rig = tmp_path / "rig.yaml"
@@ -145,6 +147,7 @@ def test_up_stops_cleanly_on_sigterm_without_orphans(tmp_path):
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("rclpy") is None, reason="needs rclpy")
 def test_a_topic_flood_at_10x_does_not_cost_the_valve_its_rate(tmp_path):
     from std_msgs.msg import Float64
@@ -189,6 +192,7 @@ def _can_mount_tmpfs(path: Path) -> bool:
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("rclpy") is None, reason="needs rclpy")
 def test_the_recorder_stops_cleanly_when_its_disk_fills_and_keeps_a_valid_bag(tmp_path):
     from rosbags.highlevel import AnyReader
@@ -224,6 +228,7 @@ def test_the_recorder_stops_cleanly_when_its_disk_fills_and_keeps_a_valid_bag(tm
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("rclpy") is None, reason="needs rclpy")
 def test_a_killed_node_is_flagged_in_its_can_status_within_3_cycles(tmp_path):
     """SIGKILL a valve node mid-run: its status frames say Stale within 3 status cycles of its
