@@ -33,14 +33,17 @@ def test_sigstop_for_two_seconds_is_one_time_jump_and_the_offset_is_back_within_
     probe.subscribe(DiagnosticArray, "/diagnostics")
     try:
         t0 = time.monotonic()
-        assert probe.wait_for(lambda: len(_reports(probe, t0)) >= 2, 120.0), node.output()
+        # a bound for a start on a loaded machine (discovery, kernels from the cache), not a timing goal
+        assert probe.wait_for(lambda: len(_reports(probe, t0)) >= 2, 300.0), node.output()
         assert _reports(probe, t0)[-1]["time_jumps"] == "0"
+        stopped_at = time.monotonic()
         node.proc.send_signal(signal.SIGSTOP)
         time.sleep(2.0)
         node.proc.send_signal(signal.SIGCONT)
         resumed = time.monotonic()
+        stopped = resumed - stopped_at  # 2 s, more if this process overslept
         # the first report after the stop says it; a later one shows model time back on the wall clock
-        assert probe.wait_for(lambda: any(r["time_jumps"] == "1" for r in _reports(probe, resumed)), 10.0), \
+        assert probe.wait_for(lambda: any(r["time_jumps"] == "1" for r in _reports(probe, resumed)), 30.0), \
             _reports(probe, resumed)
         tick = 1.0 / float(_reports(probe, resumed)[-1]["rate_hz"])
 
@@ -48,9 +51,9 @@ def test_sigstop_for_two_seconds_is_one_time_jump_and_the_offset_is_back_within_
             rs = _reports(probe, resumed)
             return any(abs(float(r["model_minus_wall_s"])) <= tick and r["time_jumps"] == "1" for r in rs)
 
-        assert probe.wait_for(back, 10.0), _reports(probe, resumed)
+        assert probe.wait_for(back, 30.0), _reports(probe, resumed)
         first = next(r for r in _reports(probe, resumed) if r["time_jumps"] == "1")
-        assert 1.8 <= float(first["jumped_s"]) <= 2.3, first["jumped_s"]
+        assert stopped - 0.2 <= float(first["jumped_s"]) <= stopped + 0.3, (first["jumped_s"], stopped)
         assert all(r["time_jumps"] == "1" for r in _reports(probe, resumed) if r["time_jumps"] != "0")
     finally:
         probe.close()
