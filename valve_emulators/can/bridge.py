@@ -154,8 +154,7 @@ class _Listener(can.Listener):
         self.bridge.on_message(msg)
 
     def on_error(self, exc: Exception) -> None:
-        self.bridge.supervisor.report_fault(exc)
-        self.bridge.wake()
+        self.bridge.report_fault(exc)
         time.sleep(0.05)  # the notifier retries at once; do not spin on a dead socket
 
 
@@ -290,6 +289,11 @@ class CanBridge:
 
     def wake(self) -> None:
         """Run the supervision step now (a deadline moved forward, a fault to handle)."""
+        self._wake.set()
+
+    def report_fault(self, error: BaseException | str) -> None:
+        """A bus fault for the supervisor, handled by a supervision step now (not at the next bus poll)."""
+        self.supervisor.report_fault(error)
         self._wake.set()
 
     def _on_up(self, bus: can.BusABC) -> None:
@@ -519,7 +523,7 @@ class CanBridge:
                     bus.send(self._message(st.frame, data))
                 except Exception as exc:
                     st.dirty = True
-                    self.supervisor.report_fault(exc)
+                    self.report_fault(exc)
                     return
                 st.pushes += 1
                 st.frames_out += 1
@@ -535,7 +539,7 @@ class CanBridge:
                     self._start_task(bus, st)
                 except Exception as exc:
                     st.dirty = True
-                    self.supervisor.report_fault(exc)
+                    self.report_fault(exc)
                 return
             with self._lock:
                 frames = st.encoder.frames()
@@ -546,7 +550,7 @@ class CanBridge:
                 st.task.modify_data([self._message(st.frame, d) for d in frames])
             except Exception as exc:
                 st.dirty = True
-                self.supervisor.report_fault(exc)
+                self.report_fault(exc)
                 return
             st.pushed = frames
             st.pushes += 1
