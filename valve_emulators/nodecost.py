@@ -31,6 +31,7 @@ import sys
 import time
 from pathlib import Path
 
+from .models import create
 from .rig.supervisor import executable
 
 _WAKE_LOOP = """
@@ -52,15 +53,6 @@ except BaseException:
 """
 
 GOALS = {"brake_valve": 3.0, "epva": 12.0}
-
-
-def _rate_hz(valve: str) -> float:
-    """The node's default tick rate (its parameter file), as ``ros2 run`` starts it."""
-    from .models import create
-
-    model = create(valve)
-    nd = model.node_defaults
-    return float(nd["rate_hz"].value) if "rate_hz" in nd else float(model.default_rate_hz)
 
 
 def _cpu_s(pid: int) -> float:
@@ -125,8 +117,8 @@ def main(argv: list[str]) -> int:
             ns = f"/cost_{os.getpid()}"
             base = executable(f"{valve}_node") + ["--ros-args", "-r", f"__ns:={ns}"]
             name = f"{ns}/{valve}"
-            wake = measure([sys.executable, "-c", _WAKE_LOOP, repr(_rate_hz(valve))], args.seconds, args.warmup,
-                           None, monitor)
+            rate = repr(create(valve).node_rate_hz)
+            wake = measure([sys.executable, "-c", _WAKE_LOOP, rate], args.seconds, args.warmup, None, monitor)
             idle = measure(base, args.seconds, args.warmup, name, monitor)
             can = measure(base + ["-p", "can_interface:=virtual", "-p", "can_channel:=cost",
                                   "-p", f"can_instance:=/{valve}"], args.seconds, args.warmup, name, monitor)

@@ -129,7 +129,7 @@ class LocalRig:
             model = create(inst.valve)
             nd = model.node_defaults
             own = dict((node_settings or {}).get(inst.namespace, {}))
-            rate = own.get("rate_hz") or rate_hz or (nd["rate_hz"].value if "rate_hz" in nd else model.default_rate_hz)
+            rate = own.get("rate_hz") or rate_hz or model.node_rate_hz
             pub = (own.get("publish_rate_hz") or publish_rate_hz
                    or (nd["publish_rate_hz"].value if "publish_rate_hz" in nd else rate))
             timeout = nd["input_timeout_s"].value if "input_timeout_s" in nd else 0.5

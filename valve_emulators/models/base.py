@@ -150,6 +150,13 @@ class ValveModel:
         self._rest_cache: dict[bytes, np.ndarray] = {}
 
     # -- parameters ------------------------------------------------------
+
+    @property
+    def node_rate_hz(self) -> float:
+        """The node's default tick rate: ``rate_hz`` of the shipped parameter file, else :attr:`default_rate_hz`."""
+        nd = self.node_defaults
+        return float(nd["rate_hz"].value) if "rate_hz" in nd else float(self.default_rate_hz)
+
     def _pack(self, params: Mapping[str, Parameter]) -> np.ndarray:
         values = {n: check_numeric(n, params[n].value, params[n].origin) for n in self.parameter_names}
         try:

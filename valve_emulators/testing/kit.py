@@ -74,7 +74,7 @@ def instance_model(inst: ValveInstance) -> tuple[ValveModel, float]:
     if rate is None:
         rate = node["rate_hz"].value if "rate_hz" in node else None
     if rate is None:
-        rate = model.node_defaults["rate_hz"].value if "rate_hz" in model.node_defaults else model.default_rate_hz
+        rate = model.node_rate_hz
     return model, float(rate)
 
 
