@@ -52,6 +52,8 @@ EXTRAS_REQUIRE = {
 ENTRY_POINTS = {
     "console_scripts": ["valve-emulators = valve_emulators.cli:main"] + NODES,
     "pytest11": ["valve_emulators.testing = valve_emulators.testing"],
+    # can.Bus(interface="udp_loopback", channel="vcan0") from any python-can program (an ECU under test)
+    "can.interface": ["udp_loopback = valve_emulators.can.udp:LoopbackUdpBus"],
 }
 
 setup(

@@ -86,6 +86,24 @@ def test_the_rig_emulates_the_offline_physics_on_a_short_run(tmp_path):
     assert report.count("| met |") == 13, report  # 2 x 2 brake, 2 x 3 EHPV, 3 servo signals
 
 
+def test_over_udp_loopback_every_valve_node_is_its_own_process_and_emulates_the_physics(tmp_path, capsys):
+    """`demo --bus udp_loopback`: without kernel CAN, each valve node a process of its own with its own
+    CAN endpoint (as on SocketCAN), the frames UDP multicast on loopback, the ECU in this process."""
+    from valve_emulators import demo
+
+    try:
+        demo.run(["brake_valve", "epva"], tmp_path / "demo", duration=6.0, check_goal=0.05, bus="udp_loopback")
+    except demo.CheckFailedError:
+        pass  # the report says which signal
+    out = capsys.readouterr().out
+    assert "3 valve node processes, each its own CAN endpoint on udp_loopback" in out, out
+    report = (tmp_path / "demo" / "demo_check.md").read_text()
+    assert "missed" not in report, report
+    assert report.count("| met |") == 7, report  # 2 x 2 brake, 3 EPVA signals
+    with pytest.raises(ValueError, match="--bus"):
+        demo.run(["brake_valve"], tmp_path / "x", duration=1.0, via="topics", bus="udp_loopback")
+
+
 def test_the_figure_has_one_labelled_axis_with_a_legend_per_quantity():
     from valve_emulators.demo import _Recorder, figure
 

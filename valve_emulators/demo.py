@@ -443,7 +443,7 @@ class CanRun:
 
 
 def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: Path,
-                  rig_file: str = "rig_default.yaml", can_log: Path | None = None) -> CanRun:
+                  rig_file: str = "rig_default.yaml", can_log: Path | None = None, bus: str | None = None) -> CanRun:
     """The rig of ``rig_file`` (default: ``config/rig_default.yaml``), driven over CAN.
 
     Every instance of a valve in ``scripts`` is driven by that valve's script
@@ -464,7 +464,7 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
         raise RuntimeError(f"{rig_file}: the rig has no {', '.join(missing)}")
     if not rig.can_bridge.enabled:
         raise RuntimeError(f"{rig_file}: the rig has no CAN bus")
-    session = RigSession(rig, log_dir)
+    session = RigSession(rig, log_dir, bus=bus)
     print(f"CAN: {session.description}", flush=True)
     print(f"rig {rig_file}: " + ", ".join(f"{inst.namespace} ({inst.valve})" for inst in rig.valves), flush=True)
     live = LiveLine()
@@ -561,8 +561,12 @@ def check(run: CanRun, goal: float = 0.01) -> tuple[str, bool]:
 
 def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_process: bool = False,
         tick: float = 0.01, via: str = "can", check_goal: float | None = None,
-        can_log: Path | None = None) -> list[Path]:
+        can_log: Path | None = None, bus: str | None = None) -> list[Path]:
     """Run the demo; returns the files written.
+
+    ``bus`` (over CAN only): the CAN bus instead of the rig file's
+    (:data:`~.rig.session.BUS_CHOICES`; ``udp_loopback``: node processes
+    without kernel CAN).
 
     ``can_log`` (over CAN only): record every frame on the bus to that file
     (``.log`` candump -L, ``.asc``, ``.blf``: :mod:`.can.logs`).
@@ -574,6 +578,8 @@ def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_p
     unknown = [v for v in valves if v not in SCRIPTS]
     if unknown:
         raise ValueError(f"no demo script for {', '.join(unknown)}; valid: {', '.join(sorted(SCRIPTS))}")
+    if bus is not None and (in_process or via != "can"):
+        raise ValueError("--bus chooses the CAN bus: it needs --via can (and no --in-process)")
     if can_log is not None and (in_process or via != "can"):
         raise ValueError("--can-log records the CAN bus: it needs --via can (and no --in-process)")
     scripts = [SCRIPTS[v] for v in valves]
@@ -592,7 +598,7 @@ def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_p
         print(f"mode: {how}, ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, "
               f"discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
         if via == "can":
-            can_run = _run_over_can(scripts, total, tick, out_dir, can_log=can_log)
+            can_run = _run_over_can(scripts, total, tick, out_dir, can_log=can_log, bus=bus)
             recs = can_run.recorders
         else:
             recs = _run_processes(scripts, total, tick, out_dir)

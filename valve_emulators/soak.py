@@ -140,18 +140,19 @@ def _values(status: Any, keys: tuple[str, ...]) -> dict[str, float]:
 
 def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
              log_dir: Path = Path("rig_logs/soak"), quiet: bool = False,
-             floors: list[Any] | None = None) -> tuple[list[NodeSamples], str]:
+             floors: list[Any] | None = None, bus: str | None = None) -> tuple[list[NodeSamples], str]:
     """Run the soak; returns the samples of every node and where it ran.
 
     ``floors``, a list, gets one :class:`~valve_emulators.stepper.floor.Floor`
     per tick rate of the rig, run in this process over the measured span at
     the valves' scheduling: the machine's own share of late ticks beside theirs.
+    ``bus``: the CAN bus instead of the rig file's (:class:`~.rig.session.RigSession`).
     """
     from .demo import SCRIPTS
     from .models import create
     from .rig.session import RigSession
 
-    session = RigSession(rig, log_dir)
+    session = RigSession(rig, log_dir, bus=bus)
     samples = []
     for inst in rig.valves:
         model = create(inst.valve)
@@ -339,7 +340,7 @@ def format_report(samples: list[NodeSamples], minutes: float, where: str, floors
 
 
 def sweep(valves: tuple[str, ...] = DEFAULT_VALVES, copies: tuple[int, ...] = (1, 2), seconds: float = 60.0,
-          log_dir: Path = Path("rig_logs/sweep"), realtime_priority: int = 50) -> str:
+          log_dir: Path = Path("rig_logs/sweep"), realtime_priority: int = 50, bus: str | None = None) -> str:
     """How many copies of ``valves`` this machine holds at the soak's goals."""
     lines = ["| valves | worst share of ticks > 1 tick behind | floor (no model, same deadlines) | worst lag ms "
              "| time jumps | trips | lost frames | status frames / DBC cycle (worst) | goals |",
@@ -348,7 +349,7 @@ def sweep(valves: tuple[str, ...] = DEFAULT_VALVES, copies: tuple[int, ...] = (1
         rig = soak_rig(valves, realtime_priority, copies=n)
         floors: list[Any] = []
         res, where = run_soak(rig, minutes=seconds / 60.0, sample_s=5.0, log_dir=log_dir / f"x{n}", quiet=True,
-                              floors=floors)
+                              floors=floors, bus=bus)
         floor = max((f.beyond_one_tick() for f in floors), default=float("nan"))
         share = max(s.delta("ticks_beyond_one_tick_lag") / max(s.delta("ticks"), 1) for s in res)
         worst_lag = max(s.worst_lag_s for s in res)
@@ -368,6 +369,8 @@ def main(argv: list[str]) -> int:
     """``valve-emulators bench soak [--minutes M] [--rig FILE | --valves a,b,...] [--sweep]``."""
     import argparse
 
+    from .rig.session import BUS_CHOICES
+
     p = argparse.ArgumentParser(prog="valve-emulators bench soak", description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=10.0)
     p.add_argument("--rig", default=None, help="a rig file with a can: section (default: the six valves below)")
@@ -376,6 +379,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--sweep", action="store_true", help="1, 2, ... copies of the valves: how many the machine holds")
     p.add_argument("--copies", default="1,2", help="with --sweep: the copies to try (comma-separated)")
     p.add_argument("--sweep-seconds", type=float, default=60.0)
+    p.add_argument("--bus", choices=BUS_CHOICES, default=None,
+                   help="the CAN bus instead of the rig's (udp_loopback: every node its own process, no kernel CAN)")
     p.add_argument("--realtime-priority", type=int, default=50, metavar="N",
                    help="every node's real-time thread SCHED_FIFO at priority N (default 50, as the default rig; "
                    "without CAP_SYS_NICE it runs SCHED_OTHER and says so); 0: SCHED_OTHER")
@@ -383,11 +388,11 @@ def main(argv: list[str]) -> int:
     valves = tuple(v.strip() for v in args.valves.split(",") if v.strip())
     if args.sweep:
         print(sweep(valves, tuple(int(c) for c in args.copies.split(",")), seconds=args.sweep_seconds,
-                    realtime_priority=args.realtime_priority))
+                    realtime_priority=args.realtime_priority, bus=args.bus))
         return 0
     rig = load_rig(args.rig) if args.rig else soak_rig(valves, args.realtime_priority)
     floors: list[Any] = []
-    samples, where = run_soak(rig, minutes=args.minutes, sample_s=args.sample, floors=floors)
+    samples, where = run_soak(rig, minutes=args.minutes, sample_s=args.sample, floors=floors, bus=args.bus)
     report = format_report(samples, args.minutes, where, floors)
     print(report)
     return 0 if "all met" in report else 1

@@ -47,10 +47,15 @@ from .mapping import InstanceConfig
 
 
 def _parser() -> argparse.ArgumentParser:
+    from ..rig.session import BUS_CHOICES
+
     p = argparse.ArgumentParser(prog="valve-emulators bench can", description=__doc__.split("\n\n")[0])
     p.add_argument("--rig", default="rig_default.yaml", help="rig file with a can: section (default: the default rig)")
     p.add_argument("--valves", default="", help="measure only these valves (comma-separated; all still run)")
     p.add_argument("--samples", type=int, default=30, help="latency samples per valve")
+    p.add_argument("--bus", choices=BUS_CHOICES, default=None,
+                   help="the CAN bus instead of the rig file's (udp_loopback: every node its own process without "
+                   "kernel CAN)")
     p.add_argument("--fps", default="2000,4000,8000", help="offered command frame rates, frames/s")
     p.add_argument("--seconds", type=float, default=2.0, help="seconds per throughput step")
     return p
@@ -252,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     wanted = [v for v in args.valves.split(",") if v]
     work = Path(tempfile.mkdtemp(prefix="can_bench_"))
-    session = RigSession(rig, work)
+    session = RigSession(rig, work, bus=args.bus)
     print(f"CAN bench: {session.description}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPU(s), Linux {platform.release()}, "
           f"python {platform.python_version()}, load average {os.getloadavg()[0]:.2f}", flush=True)

@@ -57,6 +57,8 @@ _CLASSES = (
     (CAN_ERR_BUSERROR, "bus_error"), (CAN_ERR_RESTARTED, "restarted"), (CAN_ERR_CNT, "error_counters"),
 )
 IFF_UP = 0x1
+#: python-can interface name of :class:`~valve_emulators.can.udp.LoopbackUdpBus`
+UDP_LOOPBACK = "udp_loopback"
 
 
 def classify_error_frame(msg: can.Message) -> tuple[list[str], str | None]:
@@ -185,10 +187,16 @@ def open_python_can_bus(interface: str, channel: str, **kwargs: Any) -> can.BusA
     On SocketCAN they are kernel filters: a raw socket never sees what they
     leave out (the status frames of the bus, the broadcast manager's own
     ones included). On ``virtual`` the bus is a :class:`FilteredVirtualBus`,
-    which applies them where a frame is sent.
+    which applies them where a frame is sent. On ``udp_loopback``
+    (:mod:`.udp`, between the processes of a host without kernel CAN) exact
+    IDs are multicast groups the IP stack filters by.
     """
     if interface == "virtual":
         return FilteredVirtualBus(channel=channel, **kwargs)
+    if interface == UDP_LOOPBACK:
+        from .udp import LoopbackUdpBus
+
+        return LoopbackUdpBus(channel=channel, **kwargs)
     return can.Bus(interface=interface, channel=channel, **kwargs)
 
 

@@ -14,6 +14,8 @@ Where it runs (printed as :attr:`description`):
   every valve node is a supervised process, as ``valve-emulators up`` runs
   it; with ``path: in_node`` each is its own CAN endpoint; with ``path:
   bridge`` a ``can_bridge_node`` process serves them;
+* ``udp_loopback`` (:mod:`~valve_emulators.can.udp`, no kernel CAN needed):
+  the same processes as on SocketCAN, the frames UDP multicast on loopback;
 * python-can's ``virtual`` bus (no kernel CAN here): it exists in one process
   only, so the valve nodes run in this process
   (:class:`~.host.InProcessHost`: one ROS context, each valve still its own
@@ -31,15 +33,23 @@ from typing import Any
 from .config import RigSpec
 from .supervisor import Supervisor, can_bus_of, in_node_namespaces
 
+#: what ``bus=`` (``--bus`` of demo and bench) may say: the rig file's choice (``auto``: SocketCAN
+#: if its channel exists, else python-can's virtual bus) or one of these
+BUS_CHOICES = ("auto", "socketcan", "udp_loopback", "virtual")
+
 
 class RigSession:
     """Start, watch and stop a rig and its CAN bus (see the module docstring)."""
 
-    def __init__(self, rig: RigSpec, log_dir: Path, *, host: str = "auto") -> None:
+    def __init__(self, rig: RigSpec, log_dir: Path, *, host: str = "auto", bus: str | None = None) -> None:
         if not rig.can_bridge.enabled:
             raise ValueError(f"{rig.name}: the rig has no CAN bus (can: in the rig file)")
         if host not in ("auto", "processes", "one_process"):
             raise ValueError(f"host must be auto, processes or one_process, got {host!r}")
+        if bus is not None:  # replaces the rig file's can: interface (BUS_CHOICES)
+            if bus not in BUS_CHOICES:
+                raise ValueError(f"bus must be one of {', '.join(BUS_CHOICES)}, got {bus!r}")
+            rig.can_bridge.interface = bus
         from ..can.mapping import load as load_mapping
 
         self.rig = rig

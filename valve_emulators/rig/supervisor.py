@@ -86,11 +86,15 @@ class Child:
 
 def can_bus_of(rig: RigSpec) -> tuple[str, str, str]:
     """``(interface, channel, why)`` of the rig's CAN bus (``auto``: SocketCAN if the channel exists)."""
+    from ..can.bus import UDP_LOOPBACK
     from ..can.ecu import choose_bus
 
     spec = rig.can_bridge
     if spec.interface == "auto":
         return choose_bus(spec.channel)
+    if spec.interface == UDP_LOOPBACK:
+        return (spec.interface, spec.channel, f"udp_loopback {spec.channel} (CAN frames as UDP multicast on this "
+                                               f"host's loopback: between processes, no kernel CAN needed)")
     return spec.interface, spec.channel, f"{spec.interface} {spec.channel} (the rig file's)"
 
 

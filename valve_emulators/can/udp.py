@@ -1,0 +1,242 @@
+"""CAN between the processes of one host without kernel CAN: the ``udp_loopback`` interface.
+
+python-can's ``virtual`` bus exists in one process only, so on a host without
+vcan (a laptop, a container, macOS) the valve nodes and the ECU had to share
+one interpreter. This bus carries CAN frames as UDP multicast datagrams on the
+loopback interface instead, so every valve node can be a process of its own,
+as on SocketCAN, and an ECU written with python-can can be anywhere on the
+host (``can.Bus(interface="udp_loopback", channel="vcan0")``: the interface
+is registered with python-can through the ``can.interface`` entry point).
+
+How it keeps SocketCAN's properties:
+
+* **Broadcast**: a frame reaches every bus on the channel that accepts it
+  (the sender's own socket only with ``receive_own_messages``).
+* **Filters act before a thread wakes**: every CAN ID has its own multicast
+  group (``239.x.y.z``, RFC 2365 administratively scoped), and a bus joins
+  only the groups of the IDs its ``can_filters`` name exactly; the IP stack
+  drops the rest, as SocketCAN's kernel filters do (``IP_MULTICAST_ALL`` off,
+  so a socket gets only its own groups). A bus without filters, or with a
+  masked filter, joins the channel's *all* group, to which every frame is also
+  sent; python-can then applies the filters exactly.
+* **Receive timestamps from the kernel** (``SO_TIMESTAMPNS``, wall clock, as
+  SocketCAN's), not from the reading thread.
+* **It never leaves the machine**: loopback interface, TTL 0.
+
+The channel is a name (``vcan0`` by default, as the rig files say): it picks
+the UDP port and is carried in every datagram, so two channels never mix.
+Unlike a CAN controller it has no arbitration, error frames or bus-off; a
+datagram that finds a full socket buffer is lost, which the E2E counters of
+the frames then report.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import struct
+import time
+import zlib
+from typing import Any
+
+import can
+
+IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # Linux: only the groups this socket joined
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux: kernel receive time, struct timespec
+LOOPBACK = "127.0.0.1"
+PORT_BASE = 43200
+PORT_SPAN = 600
+MAX_GROUPS = 16  # per socket (net.ipv4.igmp_max_memberships is 20 by default); more filters: the all group
+RCVBUF_BYTES = 1 << 21
+
+_HEADER = struct.Struct("<2sBBIIIB")  # magic, version, flags, channel tag, sender tag, arbitration id, dlc
+_MAGIC = b"VE"
+_VERSION = 1
+_EXT, _RTR, _ERR, _FD, _BRS, _ESI = 1, 2, 4, 8, 16, 32
+_ALL_KEY = 0xFFFFFF
+_TIMESPEC = struct.Struct("@ll")
+STANDARD_MASK = 0x7FF
+EXTENDED_MASK = 0x1FFFFFFF
+
+
+def channel_port(channel: str) -> int:
+    """The UDP port of a channel name (several names may share one; the tag in each datagram separates them)."""
+    return PORT_BASE + zlib.crc32(channel.encode()) % PORT_SPAN
+
+
+def channel_tag(channel: str) -> int:
+    return zlib.crc32(b"valve_emulators/" + channel.encode())
+
+
+def group_key(arbitration_id: int, extended: bool) -> int:
+    """The 24-bit group key of a CAN ID: the 11-bit ID itself, or a fold of the 29-bit ID with bit 23 set."""
+    if not extended:
+        return arbitration_id & STANDARD_MASK
+    key = 0x800000 | ((arbitration_id ^ (arbitration_id >> 23)) & 0x7FFFFF)
+    return 0xFFFFFE if key == _ALL_KEY else key
+
+
+def group_address(key: int) -> str:
+    return f"239.{(key >> 16) & 0xFF}.{(key >> 8) & 0xFF}.{key & 0xFF}"
+
+
+def exact_ids(filters: can.typechecking.CanFilters | None) -> list[tuple[int, bool]] | None:
+    """The (ID, extended) of every filter that names one ID exactly; None if any filter is wider (or none given)."""
+    if not filters:
+        return None
+    out = []
+    for f in filters:
+        can_id, mask = int(f["can_id"]), int(f["can_mask"])
+        extended = f.get("extended")
+        if extended is None:
+            extended = can_id > STANDARD_MASK
+        full = EXTENDED_MASK if extended else STANDARD_MASK
+        if mask & full != full:
+            return None
+        out.append((can_id & full, bool(extended)))
+    return out
+
+
+class LoopbackUdpBus(can.BusABC):
+    """A python-can bus whose frames are UDP multicast datagrams on this host (see the module docstring).
+
+    ``channel``: the bus name (``vcan0``); ``can_filters``: as for any
+    python-can bus (exact IDs act in the IP stack); ``receive_own_messages``:
+    as on SocketCAN.
+    """
+
+    def __init__(self, channel: Any = "vcan0", can_filters: can.typechecking.CanFilters | None = None,
+                 receive_own_messages: bool = False, fd: bool = False, **kwargs: Any) -> None:
+        self.channel_info = f"udp_loopback {channel} (multicast on {LOOPBACK}, port {channel_port(str(channel))})"
+        self._name = str(channel)
+        self._port = channel_port(self._name)
+        self._tag = channel_tag(self._name)
+        self._me = int.from_bytes(os.urandom(4), "little")
+        self.receive_own_messages = receive_own_messages
+        self._fd = fd
+        self._joined: set[int] = set()
+        self.last_timestamp = 0.0  # of the newest frame this bus sent
+        self._tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+            self._tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            self._tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
+            self._rx.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if hasattr(socket, "SO_REUSEPORT"):
+                self._rx.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            try:
+                self._rx.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
+            except OSError:  # not Linux: the channel tag and python-can's filters still separate the traffic
+                pass
+            try:
+                self._rx.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+                self._stamped = True
+            except OSError:
+                self._stamped = False
+            try:
+                self._rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+            except OSError:
+                pass
+            self._rx.bind(("", self._port))
+            self._rx.setblocking(False)
+        except OSError as exc:
+            self._tx.close()
+            self._rx.close()
+            raise can.CanInitializationError(f"udp_loopback {channel}: {exc}") from exc
+        self._ancillary = socket.CMSG_SPACE(_TIMESPEC.size) if self._stamped else 0
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+
+    # -- filters: group membership ----------------------------------------------------------
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        ids = exact_ids(filters)
+        wanted = ({_ALL_KEY} if ids is None or len(ids) > MAX_GROUPS
+                  else {group_key(i, ext) for i, ext in ids})
+        for key in self._joined - wanted:
+            self._membership(socket.IP_DROP_MEMBERSHIP, key)
+        for key in wanted - self._joined:
+            self._membership(socket.IP_ADD_MEMBERSHIP, key)
+        self._joined = wanted
+
+    def _membership(self, option: int, key: int) -> None:
+        mreq = socket.inet_aton(group_address(key)) + socket.inet_aton(LOOPBACK)
+        try:
+            self._rx.setsockopt(socket.IPPROTO_IP, option, mreq)
+        except OSError as exc:
+            raise can.CanOperationError(f"udp_loopback {self._name}: group {group_address(key)}: {exc}") from exc
+
+    @property
+    def groups(self) -> list[str]:
+        """The multicast groups this bus receives (what the IP stack filters by)."""
+        return sorted(group_address(k) for k in self._joined)
+
+    # -- send / receive ---------------------------------------------------------------------
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        data = bytes(msg.data)
+        flags = ((_EXT if msg.is_extended_id else 0) | (_RTR if msg.is_remote_frame else 0)
+                 | (_ERR if msg.is_error_frame else 0) | (_FD if msg.is_fd else 0)
+                 | (_BRS if msg.bitrate_switch else 0) | (_ESI if msg.error_state_indicator else 0))
+        packet = _HEADER.pack(_MAGIC, _VERSION, flags, self._tag, self._me, msg.arbitration_id, msg.dlc) + data
+        key = group_key(msg.arbitration_id, msg.is_extended_id)
+        self.last_timestamp = time.time()
+        try:
+            self._tx.sendto(packet, (group_address(key), self._port))
+            self._tx.sendto(packet, (group_address(_ALL_KEY), self._port))
+        except OSError as exc:
+            raise can.CanOperationError(f"udp_loopback {self._name}: send: {exc}") from exc
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            try:
+                packet, ancdata, _, _ = self._rx.recvmsg(_HEADER.size + 64, self._ancillary)
+            except BlockingIOError:
+                wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+                try:
+                    ready, _, _ = select.select([self._rx], [], [], wait)
+                except (OSError, ValueError) as exc:
+                    raise can.CanOperationError(f"udp_loopback {self._name}: receive: {exc}") from exc
+                if not ready:
+                    return None, False
+                continue
+            except OSError as exc:
+                raise can.CanOperationError(f"udp_loopback {self._name}: receive: {exc}") from exc
+            msg = self._decode(packet, ancdata)
+            if msg is not None:
+                return msg, False  # python-can applies the filters exactly (a fold may share a group)
+
+    def _decode(self, packet: bytes, ancdata: list[tuple[int, int, bytes]]) -> can.Message | None:
+        if len(packet) < _HEADER.size:
+            return None
+        magic, version, flags, tag, sender, arbitration_id, dlc = _HEADER.unpack_from(packet)
+        if magic != _MAGIC or version != _VERSION or tag != self._tag:
+            return None
+        own = sender == self._me
+        if own and not self.receive_own_messages:
+            return None
+        stamp = None
+        for level, kind, value in ancdata:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:
+                seconds, nanoseconds = _TIMESPEC.unpack_from(value)
+                stamp = seconds + nanoseconds * 1e-9
+        return can.Message(timestamp=time.time() if stamp is None else stamp, arbitration_id=arbitration_id,
+                           is_extended_id=bool(flags & _EXT), is_remote_frame=bool(flags & _RTR),
+                           is_error_frame=bool(flags & _ERR), is_fd=bool(flags & _FD),
+                           bitrate_switch=bool(flags & _BRS), error_state_indicator=bool(flags & _ESI),
+                           dlc=dlc, data=packet[_HEADER.size:], channel=self._name, is_rx=not own)
+
+    def fileno(self) -> int:
+        return self._rx.fileno()
+
+    @property
+    def state(self) -> can.BusState:
+        return can.BusState.ACTIVE
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        for sock in (self._tx, self._rx):
+            try:
+                sock.close()
+            except OSError:
+                pass
