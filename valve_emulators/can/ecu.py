@@ -42,6 +42,7 @@ import can
 
 from ..models import VALVES, model_class
 from ..polling import wait_for
+from ..process import normal_gc, quiet_gc
 from .frames import FrameDecoder, FrameEncoder
 from .mapping import BridgeConfig, InstanceConfig
 from .mapping import load as load_mapping
@@ -280,6 +281,9 @@ class EcuEmulator:
         self._profile = profile
         self._stop.clear()
         self.t0 = time.monotonic()
+        # no full garbage collection while it sends: in a big process (a test session, a notebook) one
+        # held the GIL for 229 ms here, a gap in the commands that tripped the valves' command timeouts
+        quiet_gc()
         self._thread = threading.Thread(target=self._run, args=(rate_scale,), name="ecu-emulator", daemon=True)
         self._thread.start()
 
@@ -288,6 +292,7 @@ class EcuEmulator:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
+            normal_gc()
         with self._lock:
             tasks, self._periodic = list(self._periodic.values()), {}
         for task, _frames in tasks:
