@@ -81,6 +81,57 @@ def test_inputs_are_applied_at_their_receive_instant_inside_the_tick(brake):
     assert run(300_000) != run(0)
 
 
+def _offline_with_edge(brake, n_ticks: int, edge_tick: int, offset_s: float) -> float:
+    offline = FixedRateStepper(brake, 1000.0)
+    u1 = offline.u.copy()
+    u1[0] = 0.2 * INCH
+    for k in range(n_ticks):
+        offline.tick(events=[(offline.time + offset_s, u1)] if k == edge_tick else ())
+    return float(offline.outputs()[0])
+
+
+def test_an_event_that_reached_the_ring_after_its_tick_ran_runs_that_tick_again(brake):
+    """The pedal edge stamped 0.3 ms into tick 5 reaches the ring only after tick 5 ran (the receive
+    thread woke late): tick 5 is run again from its start with the edge in place, as offline."""
+    st = FixedRateStepper(brake, 1000.0)
+    clock = _grid(st, 40, max_late=100)
+    inbox, hist, ts = rt.Inbox(), rt.new_hist(), np.zeros(2, dtype=np.int64)
+    clock[rt.CK_K_END] = 6  # ticks 0..5 have run
+    st.realtime_chunk(clock, 0.0, inbox, hist, ts)
+    inbox.put(0, 0.2 * INCH, int(clock[rt.CK_ORIGIN] + 5 * clock[rt.CK_PERIOD] + 300_000))
+    clock[rt.CK_K_END] = 40
+    st.realtime_chunk(clock, 0.0, inbox, hist, ts)
+    assert clock[rt.CK_EV_LATE] == 1 and clock[rt.CK_EV_REPLAYED] == 1 and clock[rt.CK_EVENTS] == 1
+    assert float(st.outputs()[0]) == pytest.approx(_offline_with_edge(brake, 40, 5, 0.3e-3), rel=1e-9)
+
+
+def test_an_event_older_than_the_tick_just_run_is_applied_at_the_current_tick_start(brake):
+    st = FixedRateStepper(brake, 1000.0)
+    clock = _grid(st, 40, max_late=100)
+    inbox, hist, ts = rt.Inbox(), rt.new_hist(), np.zeros(2, dtype=np.int64)
+    clock[rt.CK_K_END] = 7  # ticks 0..6 have run: tick 5 is two back
+    st.realtime_chunk(clock, 0.0, inbox, hist, ts)
+    inbox.put(0, 0.2 * INCH, int(clock[rt.CK_ORIGIN] + 5 * clock[rt.CK_PERIOD] + 300_000))
+    clock[rt.CK_K_END] = 40
+    st.realtime_chunk(clock, 0.0, inbox, hist, ts)
+    assert clock[rt.CK_EV_LATE] == 1 and clock[rt.CK_EV_REPLAYED] == 0
+    assert float(st.outputs()[0]) == pytest.approx(_offline_with_edge(brake, 40, 7, 0.0), rel=1e-9)
+
+
+def test_no_replay_across_a_change_of_the_state_between_chunks(brake):
+    """What Python changed between two chunks (a reset, other inputs) is not undone by a replay."""
+    st = FixedRateStepper(brake, 1000.0)
+    clock = _grid(st, 40, max_late=100)
+    inbox, hist, ts = rt.Inbox(), rt.new_hist(), np.zeros(2, dtype=np.int64)
+    clock[rt.CK_K_END] = 6
+    st.realtime_chunk(clock, 0.0, inbox, hist, ts)
+    st.u[0] = 0.1 * INCH
+    inbox.put(0, 0.2 * INCH, int(clock[rt.CK_ORIGIN] + 5 * clock[rt.CK_PERIOD] + 300_000))
+    clock[rt.CK_K_END] = 40
+    st.realtime_chunk(clock, 0.0, inbox, hist, ts)
+    assert clock[rt.CK_EV_LATE] == 1 and clock[rt.CK_EV_REPLAYED] == 0
+
+
 def test_the_watchdog_applies_the_fail_safe_inside_the_loop_and_commands_clear_it(brake):
     # 0.3 s timeout: each check below follows the event it checks within far less than that even on a
     # loaded 2-core machine (with 0.05 s a 50 ms stall between the clearing command and the diagnostics

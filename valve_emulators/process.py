@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ctypes
 import gc
+import os
 import threading
 import time
 from typing import Protocol
@@ -34,6 +35,29 @@ from typing import Protocol
 MAX_PLAN_S = 0.05
 _PR_SET_TIMERSLACK = 29
 _NO_FULL_COLLECTION = 1 << 30  # generation-1 collections between full ones: never, in practice
+
+
+def fifo_this_thread(priority: int) -> str:
+    """``SCHED_FIFO`` at ``priority`` for the calling thread only (0: left as it is); what it got, as text.
+
+    The real-time thread of a runtime runs at the node's ``realtime_priority``;
+    the threads that feed it and drain it (the CAN receive thread, the output
+    thread) one and two below, so a frame is taken off the socket as soon as it
+    arrives and a status frame goes out at its instant, ahead of the ROS
+    executor and everything else in the machine's normal class.
+    """
+    if priority <= 0:
+        return "SCHED_OTHER"
+    try:  # pid 0 = the calling thread on Linux
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (OSError, AttributeError) as exc:
+        return f"SCHED_OTHER (SCHED_FIFO {priority} refused: {exc})"
+
+
+def feeder_priority(realtime_priority: int, below: int) -> int:
+    """The priority of a thread that feeds or drains a real-time thread: ``below`` under it (0: normal class)."""
+    return realtime_priority - below if realtime_priority > below else 0
 
 
 def timer_slack_1us() -> None:
@@ -66,6 +90,9 @@ class OutputThread:
         self._locks: dict[int, threading.RLock] = {}
         self._thread: threading.Thread | None = None
         self.changed = threading.Event()
+        #: SCHED_FIFO priority of the thread: the highest ``output_priority`` of its runtimes (0: normal)
+        self.priority = 0
+        self.scheduling = "SCHED_OTHER"
 
     @classmethod
     def shared(cls) -> OutputThread:
@@ -79,6 +106,7 @@ class OutputThread:
             if runtime not in self._served:
                 self._served.append(runtime)
                 self._locks[id(runtime)] = threading.RLock()
+                self.priority = max(self.priority, int(getattr(runtime, "output_priority", 0)))
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="valve-output", daemon=True)
                 self._thread.start()
@@ -107,7 +135,11 @@ class OutputThread:
     def _run(self) -> None:
         timer_slack_1us()
         max_plan_ns = int(MAX_PLAN_S * 1e9)
+        applied = 0
         while True:
+            if self.priority != applied:
+                applied = self.priority
+                self.scheduling = fifo_this_thread(applied)
             with self._lock:
                 served = list(self._served)
                 if not served:
@@ -200,4 +232,5 @@ def gc_status() -> dict[str, int | bool]:
     return {"gc_full_collections_off": _GC.quiet, "gc_frozen_objects": _GC.frozen}
 
 
-__all__ = ["OutputThread", "quiet_gc", "normal_gc", "collect_now", "gc_status", "timer_slack_1us", "MAX_PLAN_S"]
+__all__ = ["OutputThread", "feeder_priority", "fifo_this_thread", "quiet_gc", "normal_gc", "collect_now", "gc_status",
+           "timer_slack_1us", "MAX_PLAN_S"]

@@ -40,7 +40,6 @@ this one class.
 from __future__ import annotations
 
 import math
-import os
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -50,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from .models.base import ValveModel
-from .process import OutputThread, gc_status, normal_gc, quiet_gc, timer_slack_1us
+from .process import OutputThread, feeder_priority, fifo_this_thread, gc_status, normal_gc, quiet_gc, timer_slack_1us
 from .stepper import FixedRateStepper
 from .stepper import realtime as rt
 
@@ -401,15 +400,16 @@ class ValveRuntime:
             return "input queue full"
         return None
 
+    @property
+    def output_priority(self) -> int:
+        """The output thread's priority this runtime asks for: two below its real-time thread's."""
+        return feeder_priority(self.realtime_priority, 2)
+
     # -- the threads -------------------------------------------------------------------
     def _loop(self) -> None:
         timer_slack_1us()
         if self.realtime_priority > 0:
-            try:  # this thread only (pid 0 = the calling thread on Linux)
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
-                self.scheduling = f"SCHED_FIFO {self.realtime_priority}"
-            except (OSError, AttributeError) as exc:
-                self.scheduling = f"SCHED_OTHER (SCHED_FIFO {self.realtime_priority} refused: {exc})"
+            self.scheduling = fifo_this_thread(self.realtime_priority)
         timespec = np.zeros(2, dtype=np.int64)
         clock = self._clock
         while not self._stop.is_set():
@@ -531,6 +531,7 @@ class ValveRuntime:
             "ticks_beyond_one_tick_lag": float(lag[rt.LAG_BINS_PER_TICK:].sum()),
             "watchdog_trips": float(c[rt.CK_WD_TRIPS]),
             "late_events": float(c[rt.CK_EV_LATE]),
+            "replayed_events": float(c[rt.CK_EV_REPLAYED]),
         }
 
     def diagnostics(self) -> Diagnostics:
@@ -593,6 +594,7 @@ class ValveRuntime:
         values: dict[str, Any] = {
             "rate_hz": self.stepper.rate_hz,
             "scheduling": self.scheduling,
+            "output_scheduling": self._output_thread.scheduling,
             "tick_rate_achieved_hz": ticks / elapsed,
             "real_time_factor": (new["model"] - mark["model"]) / elapsed,
             "ticks": new["ticks"],
@@ -620,6 +622,8 @@ class ValveRuntime:
             "input_events": int(c[rt.CK_EVENTS]),
             "late_input_events": new["ev_late"],
             "late_input_event_max_us": ev_late_max * 1e-3,
+            # of the late ones, those whose tick was run again with them (stamped in the tick just run)
+            "replayed_input_events": int(c[rt.CK_EV_REPLAYED]),
             "rejected_inputs": rejected_total,
             "dropped_inputs": self.inbox.dropped,
             "watchdog": "tripped" if self.watchdog_tripped else "ok",

@@ -57,6 +57,7 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
+from ..process import fifo_this_thread
 from . import bus as busmod
 from .dbc import FAULT, STALE
 from .frames import DROP_REASONS, ID_CONFLICT, UNKNOWN_ID, FrameDecoder, FrameEncoder
@@ -149,8 +150,13 @@ class _Instance:
 class _Listener(can.Listener):
     def __init__(self, bridge: CanBridge) -> None:
         self.bridge = bridge
+        self._thread = 0  # the receive thread whose scheduling was set (a reconnect starts a new one)
 
     def on_message_received(self, msg: can.Message) -> None:
+        if self._thread != threading.get_ident():
+            self._thread = threading.get_ident()
+            if self.bridge.receive_priority > 0:
+                self.bridge.receive_scheduling = fifo_this_thread(self.bridge.receive_priority)
         self.bridge.on_message(msg)
 
     def on_error(self, exc: Exception) -> None:
@@ -174,6 +180,9 @@ class CanBridge:
     supervise_period_s:
         The supervision thread's longest sleep (how often the bus state is
         polled); timeouts are met at their own deadlines in between.
+    receive_priority:
+        ``SCHED_FIFO`` priority of the receive thread (0: the normal class); a
+        valve node gives it one below its real-time thread's.
     """
 
     def __init__(
@@ -194,6 +203,7 @@ class CanBridge:
         transmit: str = "periodic",
         align_status_s: float | None = None,
         watch_status_ids: bool = False,
+        receive_priority: int = 0,
     ) -> None:
         if transmit not in TRANSMIT_MODES:
             raise ValueError(f"transmit must be one of {TRANSMIT_MODES}, got {transmit!r}")
@@ -210,6 +220,8 @@ class CanBridge:
         #: also receive the status IDs, to count frames with our status IDs from other nodes (ID conflicts);
         #: off by default: the endpoint then never wakes for status traffic
         self.watch_status_ids = watch_status_ids
+        self.receive_priority = int(receive_priority)
+        self.receive_scheduling = "SCHED_OTHER"
         kwargs = dict(bus_kwargs or {})
         kwargs.setdefault("can_filters", self.receive_filters())
         if open_bus is None:
@@ -665,6 +677,7 @@ class CanBridge:
             message = f"{state}; dropped {new_drops} frame(s)"
         values: dict[str, Any] = {
             "interface": self.interface,
+            "receive_scheduling": self.receive_scheduling,
             "channel": self.channel,
             "bus_state": state,
             "connects": sup["connects"],

@@ -68,6 +68,7 @@ from ..can.mapping import MappingError
 from ..models import create, model_class
 from ..params import NODE_SETTINGS, PHYSICS, ParameterError
 from ..params import Parameter as ModelParameter
+from ..process import feeder_priority
 from ..rig.supervisor import die_with_supervisor
 from ..runtime import DEFAULT_MAX_CATCH_UP_S, ValveRuntime
 from .messages import QOS_OVERRIDES, input_qos, message_type, output_qos, scalar_message
@@ -244,7 +245,8 @@ class ValveNode(Node):
         config = load_mapping(self.get_parameter("can_mapping").value or None).select([instance])
         ns = config.instances[0].namespace
         bridge = CanBridge(config, RuntimeLink({ns: self.runtime}), interface=interface, channel=channel,
-                           transmit=transmit_mode(interface), align_status_s=status_alignment_s(self.runtime.rate_hz))
+                           transmit=transmit_mode(interface), align_status_s=status_alignment_s(self.runtime.rate_hz),
+                           receive_priority=feeder_priority(self.runtime.realtime_priority, 1))
         for warning in connect_runtime(bridge, ns, self.runtime):
             self.get_logger().warn(warning)
         bridge.start()

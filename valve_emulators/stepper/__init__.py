@@ -286,15 +286,31 @@ class FixedRateStepper:
             safe = np.zeros(n_in)
         if outputs is None:
             outputs = _rt.OutputRing(n_out, 2)
+        snap, snap_i = self._replay_snapshot(clock, t_base)
         rc = self._k.rt_chunk(
             self.x, self.u, self._p, self._ctl, self._atol, self._xscale, self._jac, self._lu, self._piv,
             self._work, self._stats, clock, float(t_base), self.dt, inbox.time_ns, inbox.index,
             inbox.value, inbox.counters, self._rest, hist, timespec, watched, safe, outputs.values, outputs.time,
+            snap, snap_i,
         )
+        self._chunk_end = (self.x.copy(), self.u.copy(), id(clock), int(clock[_rt.CK_ORIGIN]), float(t_base))
         self._t0 = float(t_base)
         self._tick_index = int(clock[_rt.CK_K])
         self.time = self._t0 + self._tick_index * self.dt
         return int(rc)
+
+    def _replay_snapshot(self, clock: np.ndarray, t_base: float) -> tuple[np.ndarray, np.ndarray]:
+        """The loop's record of the tick it ran last (for a replay: :mod:`.realtime`), kept across chunks
+        of one grid; forgotten if the state, the inputs or the grid changed since the last chunk returned."""
+        if getattr(self, "_snap", None) is None:
+            self._snap = np.zeros((3, max(len(self.x), len(self.u), len(self._ctl))))
+            self._snap_i = np.zeros(_rt.SN_SIZE, dtype=np.int64)
+            self._chunk_end = None
+        end = self._chunk_end
+        if (end is None or end[2] != id(clock) or end[3] != int(clock[_rt.CK_ORIGIN]) or end[4] != float(t_base)
+                or not np.array_equal(end[0], self.x) or not np.array_equal(end[1], self.u)):
+            self._snap_i[_rt.SN_VALID] = 0
+        return self._snap, self._snap_i
 
     def warm_up(self) -> None:
         """Compile (or load from the cache) every kernel now, not in the first real-time tick."""

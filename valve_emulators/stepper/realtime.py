@@ -17,8 +17,14 @@ no other thread of the process can delay a tick by holding the GIL.
   path, write the outputs into the output ring, and record the compute time
   and the lag (wall time at the end of the tick minus the wall instant its
   model time stands for). An event that reached the ring only after its
-  tick had run is applied at the start of the current one and counted
-  (``CK_EV_LATE``, ``CK_EV_LATE_MAX``).
+  tick had run is counted (``CK_EV_LATE``, ``CK_EV_LATE_MAX``). If its
+  stamp lies in the tick just run, that tick is **run again** from the
+  state it started from (kept in ``snap``), with the event at its receive
+  instant among the ones it had (``CK_EV_REPLAYED``): a command that needed
+  up to a tick longer than its tick to reach the ring (the receive thread
+  woke late) acts where it would have acted on time. Only that tick's
+  output, already handed over, carried the old inputs. Older ones are
+  applied at the start of the current tick.
 * Late (the thread woke after the end of the *next* tick too): the missed
   ticks are run back to back without sleeping -- a catch-up -- each exactly as
   it would have run on time (same span, same inputs at their receive
@@ -87,7 +93,14 @@ CK_WD_TRIPS = 25  # watchdog trips, cumulative
 CK_OUT_SEQ = 26  # outputs written to the output ring, cumulative
 CK_EV_LATE = 27  # events that reached the ring after their tick had run, cumulative
 CK_EV_LATE_MAX = 28  # ns: the latest of those since the last CK_RESET
-CK_SIZE = 29
+CK_EV_REPLAYED = 29  # of the late events, those whose tick was run again with them, cumulative
+CK_SIZE = 30
+
+# int64 ``snap_i``: the state a tick started from, kept for its replay (rows of ``snap``: x, u, ctl)
+SN_VALID = 0  # 1 while snap holds the start of tick SN_K
+SN_K = 1  # the grid index of that tick
+SN_FIRST = 2  # ring index of the first event that tick consumed
+SN_SIZE = 3
 
 # rows of the int64 ``hist`` array (cumulative)
 H_STEP = 0  # compute time per tick, bin = 1 us, the last bin holds the rest
@@ -100,13 +113,16 @@ OUT_RING = 256
 
 
 def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_base, dt,
-             ev_ns, ev_idx, ev_val, ev_ctr, x_rest, hist, ts, watched, safe, obuf, otime):  # pragma: no cover
+             ev_ns, ev_idx, ev_val, ev_ctr, x_rest, hist, ts, watched, safe, obuf, otime,
+             snap, snap_i):  # pragma: no cover
     """Run grid ticks until ``CK_STOP`` or ``clock[CK_K]`` reaching ``CK_K_END``; returns the worst status."""
     period = clock[CK_PERIOD]
     origin = clock[CK_ORIGIN]
     n_ring = ev_ns.shape[0]
     n_out = obuf.shape[0]
     n_in = u.shape[0]
+    n_x = x.shape[0]
+    n_ctl = ctl.shape[0]
     nbins = hist.shape[1]
     worst = OK
     eps = EVENT_EPS * dt
@@ -144,6 +160,69 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
                 clock[CK_MAX_CATCHUP] = clock[CK_RUN]
             clock[CK_RUN] = 0
         start = end - period
+        ta = t_base + k * dt
+        tb = t_base + (k + 1) * dt
+        head = ev_ctr[0]
+        tail = ev_ctr[1]
+        # events stamped in the tick just run that reached the ring after it ran: run it again with them
+        j = tail
+        replay = False
+        while j < head and ev_ns[j % n_ring] < start:
+            if ev_ns[j % n_ring] >= start - period:
+                replay = True
+            j += 1
+        if (replay and snap_i[SN_VALID] != 0 and snap_i[SN_K] == k - 1
+                and head - snap_i[SN_FIRST] < n_ring - 1):  # (the slots since its first event still hold them)
+            first = snap_i[SN_FIRST]
+            for i in range(n_x):
+                x[i] = snap[0, i]
+            for i in range(n_in):
+                u[i] = snap[1, i]
+            for i in range(n_ctl):
+                ctl[i] = snap[2, i]
+            stamps = np.empty(j - first, dtype=np.int64)
+            for q in range(j - first):
+                stamps[q] = ev_ns[(first + q) % n_ring]
+            order = np.argsort(stamps, kind="mergesort")  # by receive instant, arrival order within one
+            pa = ta - dt
+            pstart = start - period
+            t = pa
+            for q in range(j - first):
+                slot = (first + order[q]) % n_ring
+                te = pa + ((ev_ns[slot] - pstart) / period) * dt
+                if te > t + eps and te < ta - eps:
+                    rc = integrate(x, u, p, t, te, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+                    if rc > worst:
+                        worst = rc
+                    if rc == FAILED:
+                        x[:] = x_rest
+                        clock[CK_FAILED] += 1
+                    t = te
+                u[ev_idx[slot]] = ev_val[slot]
+            h_keep = ctl[CTL_H]
+            rc = integrate(x, u, p, t, ta, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+            if t > pa:
+                keep_step_after_split(ctl, h_keep)  # noqa: F821
+            if rc > worst:
+                worst = rc
+            if rc == FAILED:
+                x[:] = x_rest
+                clock[CK_FAILED] += 1
+            for q in range(tail, j):  # the replayed events, counted as consumed (late, replayed)
+                slot = q % n_ring
+                t_recv = ev_ns[slot]
+                clock[CK_EV_LATE] += 1
+                clock[CK_EV_REPLAYED] += 1
+                if start - t_recv > clock[CK_EV_LATE_MAX]:
+                    clock[CK_EV_LATE_MAX] = start - t_recv
+                if watched[ev_idx[slot]] != 0:  # arrived now: the watchdog is fed with this tick's start
+                    if start > clock[CK_WD_LAST]:
+                        clock[CK_WD_LAST] = start
+                    clock[CK_WD_TRIPPED] = 0
+                clock[CK_LAST_EVENT] = t_recv
+                clock[CK_EVENTS] += 1
+            tail = j
+            ev_ctr[1] = tail
         # the watchdog, at the tick start
         timeout = clock[CK_WD_TIMEOUT]
         if timeout > 0 and clock[CK_WD_TRIPPED] == 0 and start - clock[CK_WD_LAST] > timeout:
@@ -152,11 +231,17 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
             for i in range(n_in):
                 if watched[i] != 0:
                     u[i] = safe[i]
-        ta = t_base + k * dt
-        tb = t_base + (k + 1) * dt
+        # the state this tick starts from, for its replay (above) in the next one
+        for i in range(n_x):
+            snap[0, i] = x[i]
+        for i in range(n_in):
+            snap[1, i] = u[i]
+        for i in range(n_ctl):
+            snap[2, i] = ctl[i]
+        snap_i[SN_K] = k
+        snap_i[SN_FIRST] = tail
+        snap_i[SN_VALID] = 1
         t = ta
-        head = ev_ctr[0]
-        tail = ev_ctr[1]
         while tail < head:
             slot = tail % n_ring
             t_recv = ev_ns[slot]
