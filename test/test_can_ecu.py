@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from valve_emulators.can.bench import model_response_ticks
@@ -94,6 +95,29 @@ def test_the_bench_step_of_every_valve_is_visible_in_its_status(valve):
     for low, high in ((spec["low"], spec["high"]), (spec["high"], spec["low"])):
         ticks = model_response_ticks(inst, spec["input"], float(low), float(high), 1000.0)
         assert ticks is not None and ticks <= 10, f"{valve}: the status changes only {ticks} ticks after the step"
+
+
+def test_the_models_own_response_is_taken_step_by_step_from_the_recorded_commands():
+    """`bench can` subtracts, per step, when the model itself changes the status after that command
+    (offline, from the commands as sent): from rest a brake-valve pedal step shows within a tick, as
+    `model_response_ticks` says; a 1 um step (one DBC count) after it changes nothing the status frame
+    carries, which the bench reports as unknown instead of counting its wait as rig latency."""
+    from valve_emulators.can.fidelity import model_responses
+    from valve_emulators.can.frames import FrameEncoder
+    from valve_emulators.models import create
+
+    inst = next(i for i in load().instances if i.valve == "brake_valve")
+    model = create("brake_valve")
+    enc = FrameEncoder(inst.command, command_defaults(inst))
+    sent, t_step = [], 1.0 + 0.37e-3
+    for k in range(300):  # 3 s of 10 ms command frames: rest, then 3 mm from 1 s on, 1 um more from 2 s on
+        t = k * 0.01 + (0.37e-3 if k >= 100 else 0.0)
+        enc.set("pedal_travel", 0.0 if k < 100 else (0.003 if k < 200 else 0.003 + 1e-6))
+        sent.append((t, bytes(enc.payload())))
+    own = model_responses(inst, model, 1000.0, sent, [t_step, 2.0 + 0.37e-3], hold_ticks=10)
+    ticks = model_response_ticks(inst, "pedal_travel", 0.0, 0.003, 1000.0)
+    assert own[0] == pytest.approx((ticks - 0.37) * 1e-3, abs=1e-6)
+    assert np.isnan(own[1]), "a command that does not change the quantised status has no response"
 
 
 def test_held_commands_go_out_through_send_periodic_and_an_update_keeps_the_counter_running():

@@ -167,6 +167,16 @@ def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
         for s in samples:
             ecu.set_values(s.namespace, SCRIPTS[s.valve].commands(0.0))
             s.status_cycle_s = session.config.instance(s.namespace).statuses[0].cycle_s
+        # the ECU starts once every endpoint's bus is up: node processes (SocketCAN, udp_loopback) take
+        # seconds to start, and what an ECU sends before a valve listens is no loss of the rig's
+        deadline = time.monotonic() + 300.0
+        while not all(_bus_active(session.monitor.all(), s.name) for s in samples):
+            for e in session.poll():
+                print(e, flush=True)
+            if time.monotonic() > deadline:
+                raise RuntimeError("the valves' CAN endpoints did not come up within 300 s; see the logs in "
+                                   f"{log_dir}")
+            time.sleep(0.1)
         ecu.start()
         session.wait_live(ecu, 300.0)
         time.sleep(2.0)  # the nodes report once a second: a report from after start-up
@@ -243,6 +253,11 @@ def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
         for f in floors or ():
             f.stop()
         session.stop()
+
+
+def _bus_active(snap: dict[str, Any], node_name: str) -> bool:
+    """The node's CAN endpoint reports its bus up (``active``: its receive filters are in place)."""
+    return any(k.startswith(node_name + ": CAN bus") and st.message.startswith("active") for k, st in snap.items())
 
 
 def _sample(session: Any, samples: list[NodeSamples], t: float, first: bool) -> None:

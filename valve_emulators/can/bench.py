@@ -42,6 +42,7 @@ import numpy as np
 
 from ..models import create
 from .ecu import EcuEmulator, StatusReading, command_defaults
+from .fidelity import model_responses
 from .frames import FrameEncoder
 from .mapping import InstanceConfig
 
@@ -151,14 +152,15 @@ def _steady(ecu: EcuEmulator, ns: str, n: int = 5) -> dict[str, float] | None:
 
 
 def measure_latency(ecu: EcuEmulator, probe: _Probe, inst: InstanceConfig,
-                    samples: int) -> tuple[list[tuple[float, bool]], int]:
-    """``([(latency s, step up?), ...], unsteady)``: steps alternate between the ``bench:`` levels."""
+                    samples: int) -> tuple[list[tuple[float, bool, float]], int]:
+    """``([(latency s, step up?, command frame's send instant), ...], unsteady)``: steps alternate between
+    the ``bench:`` levels."""
     spec = inst.bench
     signal = spec.get("input") or inst.command.signals[0].topic
     low, high = float(spec.get("low", 0.0)), float(spec.get("high", 0.0))
     settle = float(spec.get("settle_s", 0.3))
     cycle = inst.command.cycle_s or 0.01
-    out: list[tuple[float, bool]] = []
+    out: list[tuple[float, bool, float]] = []
     unsteady = 0
     level = low
     ecu.set_values(inst.namespace, {signal: low})
@@ -177,8 +179,9 @@ def measure_latency(ecu: EcuEmulator, probe: _Probe, inst: InstanceConfig,
         probe.arm(inst, pre)
         ecu.set_values(inst.namespace, {signal: target})
         lat = probe.wait(2.0)
-        if lat is not None:
-            out.append((lat, target == high))
+        t_cmd = probe.t_command()
+        if lat is not None and t_cmd is not None:
+            out.append((lat, target == high, t_cmd))
         level = target
     ecu.set_values(inst.namespace, command_defaults(inst))
     return out, unsteady
@@ -284,10 +287,15 @@ def main(argv: list[str] | None = None) -> int:
                   f"{spec.get('high')} ...", flush=True)
             t_start = time.monotonic()
             lat, unsteady = measure_latency(ecu, probe, inst, args.samples)
+            # the model's own response to each step, from its state then: offline, the commands as sent
+            model = create(rv.valve, variant=rv.settings.get("model"), overrides=rv.physics, params_file=rv.params)
+            hold = max(1, int(round(inst.statuses[0].cycle_s * rate)))
+            own = (model_responses(inst, model, rate, list(ecu.sent_log[rv.namespace]), [t for *_, t in lat], hold)
+                   if lat else np.zeros(0))
             node = session.monitor.all().get(rv.node_name)
             if node is not None and node.received > t_start:
                 delays[rv.namespace] = float(node.values.get("output_delay_mean_us", "nan")) * 1e-6
-            rows.append((rv, inst, rate, signal, lat, unsteady, k))
+            rows.append((rv, inst, rate, signal, lat, unsteady, k, own))
         for fps in [float(x) for x in args.fps.split(",") if x]:
             print(f"throughput: {fps:g} command frames/s offered for {args.seconds:g} s ...", flush=True)
             fps_rows.append(measure_throughput(ecu, session, fps, args.seconds))
@@ -296,31 +304,34 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     finally:
         session.stop()
-    print("\n| instance | valve | step | samples | p50 ms | p99 ms | max ms | model response up / down ms "
-          "| emulator p99 ms "
-          "(latency - model) | goal: cycle + 2 ticks | mean split: model / hand-over (Python) / frame wait ms |")
-    print("|" + "---|" * 11)
-    for rv, inst, rate, signal, lat, unsteady, k in rows:
+    print("\n| instance | valve | step | samples | p50 ms | p99 ms | max ms | model response from rest up / down ms "
+          "| model response to these steps p50 / max ms | emulator p99 ms (latency - model, step by step) "
+          "| goal: cycle + 2 ticks | mean split: model / hand-over (Python) / frame wait ms |")
+    print("|" + "---|" * 12)
+    for rv, inst, rate, signal, lat, unsteady, k, own in rows:
         cycle = inst.statuses[0].cycle_s
         goal = cycle + 2.0 / rate
         # the model's own response (a step lands mid-tick on average): per direction of the step
         response = [(kk - 0.5) / rate if kk else float("nan") for kk in k]
         if not lat:
-            print(f"| {rv.namespace} | {rv.valve} | {signal} | 0 | - | - | - | {response[0] * 1e3:.2f} | - | "
+            print(f"| {rv.namespace} | {rv.valve} | {signal} | 0 | - | - | - | {response[0] * 1e3:.2f} | - | - | "
                   f"{goal * 1e3:.1f} ms: missed (no sample) | - |")
             continue
-        a = np.array([x for x, _ in lat])
-        own = np.array([response[0] if up else response[1] for _, up in lat])
-        model_s = float(own.mean())
+        a = np.array([x for x, *_ in lat])
+        known = np.isfinite(own)
+        model_s = float(own[known].mean()) if known.any() else float("nan")
         p50, p99, mx = np.percentile(a, 50), np.percentile(a, 99), a.max()
-        emulator = np.percentile(a - own, 99)
-        ok = "met" if emulator <= goal and not unsteady and len(a) == args.samples else "missed"
+        emulator = np.percentile((a - own)[known], 99) if known.any() else float("nan")
+        ok = ("met" if emulator <= goal and not unsteady and len(a) == args.samples and known.all()
+              else "missed")
         hand = delays.get(rv.namespace, float("nan"))
         wait = a.mean() - model_s - hand
         print(f"| {rv.namespace} | {rv.valve} | {signal} | {len(a)}{f' ({unsteady} unsteady)' if unsteady else ''} "
               f"| {p50 * 1e3:.2f} | {p99 * 1e3:.2f} | {mx * 1e3:.2f} | {response[0] * 1e3:.2f} / "
               f"{response[1] * 1e3:.2f} ({k[0]} / {k[1]} ticks) "
-              f"| {emulator * 1e3:.2f} | {goal * 1e3:.1f} ms: {ok} | {model_s * 1e3:.2f} / {hand * 1e3:.2f} / "
+              f"| {np.median(own[known]) * 1e3:.2f} / {own[known].max() * 1e3:.2f}"
+              f"{f' ({(~known).sum()} unknown)' if (~known).any() else ''} | {emulator * 1e3:.2f} "
+              f"| {goal * 1e3:.1f} ms: {ok} | {model_s * 1e3:.2f} / {hand * 1e3:.2f} / "
               f"{wait * 1e3:.2f} |")
     print("\n| offered frames/s | sent frames/s | received | dropped | lost |")
     print("|---|---|---|---|---|")

@@ -19,6 +19,7 @@ status data older than the newest tick, ticks late) and quantisation.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -74,6 +75,47 @@ def decode_commands(inst: InstanceConfig, model: ValveModel,
     return np.array(times), np.array(rows)
 
 
+def quantised(spec: Any, values: np.ndarray) -> np.ndarray:
+    """``values`` as the status frame's DBC signal ``spec`` carries them (clipped, scaled, rounded)."""
+    return spec.offset + spec.scale * np.round((np.clip(values, spec.minimum, spec.maximum) - spec.offset)
+                                               / spec.scale)
+
+
+def model_responses(inst: InstanceConfig, model: ValveModel, rate_hz: float, sent: list[tuple[float, bytes]],
+                    t_commands: list[float], hold_ticks: int = 1) -> np.ndarray:
+    """Per command instant in ``t_commands``: the model's own response to the commands ``sent``, offline.
+
+    ``simulate`` of every recorded command frame (each at its send instant,
+    as :func:`compare`); for each instant, the seconds until the end of the
+    first tick after which the status frame's quantised signals differ from
+    what they were at that instant and stay different for ``hold_ticks``
+    ticks (a blip between two status frames is never on the bus). What a
+    valve with friction, a latch or a delay does after a step depends on
+    its state, so a rig's command-to-status latency is judged against this,
+    step by step. NaN where nothing changes before the end of ``sent``.
+    """
+    from ..simulate import simulate
+
+    times, inputs = decode_commands(inst, model, sent)
+    t0 = times[0]
+    horizon = max(max(t_commands) - t0 + 2.0, times[-1] - t0)
+    result = simulate(model, times - t0, inputs, rate_hz, duration=horizon)
+    names = model.output_names()
+    specs = [sp for f in inst.statuses for sp in f.signals if sp.topic in names]
+    q = np.stack([quantised(sp, result.column(sp.topic)) for sp in specs], axis=1)
+    out = np.full(len(t_commands), np.nan)
+    for i, tc in enumerate(t_commands):
+        k0 = int(np.floor((tc - t0) * rate_hz + 1e-9))  # row k ends at k / rate: the state at the command
+        if not 0 <= k0 < len(q):
+            continue
+        changed = np.any(q[k0 + 1:] != q[k0], axis=1)
+        for j in np.flatnonzero(changed):
+            if changed[j:j + hold_ticks].all():
+                out[i] = (k0 + 1 + j) / rate_hz - (tc - t0)
+                break
+    return out
+
+
 def compare(inst: InstanceConfig, model: ValveModel, rate_hz: float, sent: list[tuple[float, bytes]],
             statuses: list[tuple[float, dict[str, float]]]) -> list[Fidelity]:
     """Rig (``statuses``) against ``simulate`` of the ``sent`` commands, per status signal."""
@@ -95,9 +137,7 @@ def compare(inst: InstanceConfig, model: ValveModel, rate_hz: float, sent: list[
     for spec in specs:
         if spec.topic not in names:
             continue
-        offline = result.column(spec.topic)
-        q = spec.offset + spec.scale * np.round((np.clip(offline, spec.minimum, spec.maximum) - spec.offset)
-                                                / spec.scale)
+        q = quantised(spec, result.column(spec.topic))
         rig = np.array([v.get(spec.topic, np.nan) for _, v in statuses])
         diff = (rig - q[np.clip(rows, 0, len(q) - 1)])[keep]
         diff = diff[np.isfinite(diff)]
