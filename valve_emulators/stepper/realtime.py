@@ -59,6 +59,7 @@ import time
 
 import numpy as np
 
+from ..jit import njit
 from .clock import monotonic_ns, sleep_until_ns  # noqa: F401  (globals of the template)
 from .ticks import EVENT_EPS
 from .trbdf2 import CTL_H, FAILED, OK
@@ -110,6 +111,15 @@ LAG_BINS_PER_TICK = 64
 
 RING = 4096
 OUT_RING = 256
+
+
+@njit
+def _account(rc, worst, x, x_rest, clock):  # pragma: no cover - compiled
+    """A piece's solver status: a failed piece resets the state to rest (counted); returns the worse status."""
+    if rc == FAILED:
+        x[:] = x_rest
+        clock[CK_FAILED] += 1
+    return rc if rc > worst else worst
 
 
 def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_base, dt,
@@ -192,22 +202,14 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
                 te = pa + ((ev_ns[slot] - pstart) / period) * dt
                 if te > t + eps and te < ta - eps:
                     rc = integrate(x, u, p, t, te, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
-                    if rc > worst:
-                        worst = rc
-                    if rc == FAILED:
-                        x[:] = x_rest
-                        clock[CK_FAILED] += 1
+                    worst = _account(rc, worst, x, x_rest, clock)
                     t = te
                 u[ev_idx[slot]] = ev_val[slot]
             h_keep = ctl[CTL_H]
             rc = integrate(x, u, p, t, ta, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
             if t > pa:
                 keep_step_after_split(ctl, h_keep)  # noqa: F821
-            if rc > worst:
-                worst = rc
-            if rc == FAILED:
-                x[:] = x_rest
-                clock[CK_FAILED] += 1
+            worst = _account(rc, worst, x, x_rest, clock)
             for q in range(tail, j):  # the replayed events, counted as consumed (late, replayed)
                 slot = q % n_ring
                 t_recv = ev_ns[slot]
@@ -254,11 +256,7 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
             te = ta + ((t_recv - start) / period) * dt
             if te > t + eps and te < tb - eps:
                 rc = integrate(x, u, p, t, te, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
-                if rc > worst:
-                    worst = rc
-                if rc == FAILED:
-                    x[:] = x_rest
-                    clock[CK_FAILED] += 1
+                worst = _account(rc, worst, x, x_rest, clock)
                 t = te
             idx = ev_idx[slot]
             u[idx] = ev_val[slot]
@@ -275,11 +273,7 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
         rc = integrate(x, u, p, t, tb, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
         if t > ta:
             keep_step_after_split(ctl, h_keep)  # noqa: F821
-        if rc > worst:
-            worst = rc
-        if rc == FAILED:
-            x[:] = x_rest
-            clock[CK_FAILED] += 1
+        worst = _account(rc, worst, x, x_rest, clock)
         seq = clock[CK_OUT_SEQ]
         oslot = seq % n_out
         output(tb, x, u, p, obuf[oslot])  # noqa: F821
