@@ -215,6 +215,35 @@ def test_a_failed_tick_resets_to_rest_once_and_the_next_ticks_go_on(brake):
     assert not np.allclose(st.state, rest), "the ticks after the failure are kept (the pedal moved the valve)"
 
 
+def test_the_output_thread_runs_at_the_priority_its_runtimes_ask_for_while_it_serves_them():
+    """Two below the real-time thread's (a SCHED_FIFO 50 valve: 48); once it served its last runtime, the
+    next thread starts from the next runtime's priority, not from the highest one it ever served."""
+    from valve_emulators.process import OutputThread, feeder_priority
+
+    class Idle:
+        def __init__(self, priority: int) -> None:
+            self.output_priority = priority
+
+        def _due_ns(self) -> None:
+            return None
+
+        def _serve(self, now_ns: int) -> None:
+            raise AssertionError("nothing is due")
+
+    assert feeder_priority(50, 2) == 48 and feeder_priority(2, 2) == 0 and feeder_priority(0, 1) == 0
+    out = OutputThread()
+    rt = Idle(feeder_priority(50, 2))
+    out.add(rt)
+    thread = out.thread
+    assert out.priority == 48
+    out.remove(rt)
+    thread.join(timeout=5.0)
+    assert not thread.is_alive() and out.priority == 0
+    out.add(Idle(0))
+    assert out.priority == 0
+    out.remove(out._served[0])
+
+
 def test_the_runtimes_of_a_process_share_one_output_thread_and_each_gets_its_rate(brake):
     """Two valves at 100 and 50 Hz hand-overs: one thread serves both; a stopped one is no longer served."""
     import threading

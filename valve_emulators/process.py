@@ -144,6 +144,7 @@ class OutputThread:
                 served = list(self._served)
                 if not served:
                     self._thread = None
+                    self.priority = 0  # the next runtime's priority, not the highest one ever served
                     return
             self.changed.clear()
             plan = []
