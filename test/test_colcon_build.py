@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -18,8 +17,10 @@ COLCON = Path(sys.executable).parent / "colcon"
 
 
 def console_scripts() -> list[str]:
-    text = (ROOT / "setup.py").read_text()
-    return re.findall(r'"([\w-]+) = valve_emulators\.', text)
+    """The names of setup.py's ``console_scripts`` (not its other entry points: pytest11, can.interface)."""
+    from test_dependencies import setup_literals
+
+    return [entry.split("=", 1)[0].strip() for entry in setup_literals()["ENTRY_POINTS"]["console_scripts"]]
 
 
 @pytest.mark.skipif(not COLCON.exists(), reason="colcon-core/colcon-ros not installed (tools/setup installs them)")

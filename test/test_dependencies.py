@@ -133,7 +133,7 @@ print(json.dumps(out))
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("group, extras", [("console_scripts", ["ros"]), ("pytest11", ["test"])])
+@pytest.mark.parametrize("group, extras", [("console_scripts", ["ros"]), ("pytest11", ["test"]), ("can.interface", [])])
 def test_every_entry_point_imports_with_what_it_declares(group, extras):
     """Each entry point's module in a fresh interpreter; everything it pulls in is declared for it."""
     lit = setup_literals()
