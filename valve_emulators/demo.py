@@ -547,12 +547,11 @@ def _frame_rows(inst: object, sent: list[tuple[float, bytes]], statuses: list[tu
 def check(run: CanRun, goal: float = 0.01) -> tuple[str, bool]:
     """The rig against ``simulate`` of its recorded commands (:mod:`.can.fidelity`); (table, all met)."""
     from .can.fidelity import compare, format_table
+    from .rig.config import instance_model
 
     rows = []
     for inst in run.rig.valves:
-        model = create(inst.valve, variant=inst.settings.get("model"), overrides=inst.physics,
-                       params_file=inst.params)
-        rate = float(inst.settings.get("rate_hz") or model.node_defaults["rate_hz"].value)
+        model, rate = instance_model(inst)
         ns = inst.namespace
         rows += compare(run.config.instance(ns), model, rate, run.sent[ns], run.statuses[ns])
     ok = all(r.rms_share <= goal for r in rows)

@@ -384,7 +384,7 @@ def main(argv: list[str]) -> int:
     """``valve-emulators bench soak [--minutes M] [--rig FILE | --valves a,b,...] [--sweep]``."""
     import argparse
 
-    from .rig.session import BUS_CHOICES
+    from .rig.session import add_bus_option
 
     p = argparse.ArgumentParser(prog="valve-emulators bench soak", description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=10.0)
@@ -394,8 +394,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--sweep", action="store_true", help="1, 2, ... copies of the valves: how many the machine holds")
     p.add_argument("--copies", default="1,2", help="with --sweep: the copies to try (comma-separated)")
     p.add_argument("--sweep-seconds", type=float, default=60.0)
-    p.add_argument("--bus", choices=BUS_CHOICES, default=None,
-                   help="the CAN bus instead of the rig's (udp_loopback: every node its own process, no kernel CAN)")
+    add_bus_option(p)
     p.add_argument("--realtime-priority", type=int, default=50, metavar="N",
                    help="every node's real-time thread SCHED_FIFO at priority N (default 50, as the default rig; "
                    "without CAP_SYS_NICE it runs SCHED_OTHER and says so); 0: SCHED_OTHER")

@@ -41,22 +41,21 @@ from typing import Any
 import numpy as np
 
 from ..models import create
+from ..rig.config import instance_model
 from .ecu import EcuEmulator, StatusReading, command_defaults
-from .fidelity import model_responses
+from .fidelity import model_responses, status_cycle_ticks
 from .frames import FrameEncoder
 from .mapping import InstanceConfig
 
 
 def _parser() -> argparse.ArgumentParser:
-    from ..rig.session import BUS_CHOICES
+    from ..rig.session import add_bus_option
 
     p = argparse.ArgumentParser(prog="valve-emulators bench can", description=__doc__.split("\n\n")[0])
     p.add_argument("--rig", default="rig_default.yaml", help="rig file with a can: section (default: the default rig)")
     p.add_argument("--valves", default="", help="measure only these valves (comma-separated; all still run)")
     p.add_argument("--samples", type=int, default=30, help="latency samples per valve")
-    p.add_argument("--bus", choices=BUS_CHOICES, default=None,
-                   help="the CAN bus instead of the rig file's (udp_loopback: every node its own process without "
-                   "kernel CAN)")
+    add_bus_option(p)
     p.add_argument("--fps", default="2000,4000,8000", help="offered command frame rates, frames/s")
     p.add_argument("--seconds", type=float, default=2.0, help="seconds per throughput step")
     return p
@@ -90,7 +89,7 @@ def model_response_ticks(inst: InstanceConfig, signal: str, low: float, high: fl
     for _ in range(3):
         st.tick(u0)
     before = payload()
-    hold = max(1, int(round(inst.statuses[0].cycle_s * rate_hz)))
+    hold = status_cycle_ticks(inst, rate_hz)
     st.tick(events=[(st.time + 0.5 / rate_hz, u1)])
     changed: list[bool] = []
     for _ in range(max_ticks + hold):
@@ -277,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
             if wanted and rv.valve not in wanted:
                 continue
             inst = session.config.instance(rv.namespace)
-            rate = float(rv.settings.get("rate_hz") or create(rv.valve).node_defaults["rate_hz"].value)
+            model, rate = instance_model(rv)
             spec = inst.bench
             signal = spec.get("input") or inst.command.signals[0].topic
             low, high = float(spec.get("low", 0.0)), float(spec.get("high", 0.0))
@@ -288,9 +287,7 @@ def main(argv: list[str] | None = None) -> int:
             t_start = time.monotonic()
             lat, unsteady = measure_latency(ecu, probe, inst, args.samples)
             # the model's own response to each step, from its state then: offline, the commands as sent
-            model = create(rv.valve, variant=rv.settings.get("model"), overrides=rv.physics, params_file=rv.params)
-            hold = max(1, int(round(inst.statuses[0].cycle_s * rate)))
-            own = (model_responses(inst, model, rate, list(ecu.sent_log[rv.namespace]), [t for *_, t in lat], hold)
+            own = (model_responses(inst, model, rate, list(ecu.sent_log[rv.namespace]), [t for *_, t in lat])
                    if lat else np.zeros(0))
             node = session.monitor.all().get(rv.node_name)
             if node is not None and node.received > t_start:

@@ -81,21 +81,27 @@ def quantised(spec: Any, values: np.ndarray) -> np.ndarray:
                                                / spec.scale)
 
 
+def status_cycle_ticks(inst: InstanceConfig, rate_hz: float) -> int:
+    """The instance's (first) status cycle in ticks: how long a change must last to be on the bus."""
+    return max(1, int(round(inst.statuses[0].cycle_s * rate_hz)))
+
+
 def model_responses(inst: InstanceConfig, model: ValveModel, rate_hz: float, sent: list[tuple[float, bytes]],
-                    t_commands: list[float], hold_ticks: int = 1) -> np.ndarray:
+                    t_commands: list[float], hold_ticks: int | None = None) -> np.ndarray:
     """Per command instant in ``t_commands``: the model's own response to the commands ``sent``, offline.
 
     ``simulate`` of every recorded command frame (each at its send instant,
     as :func:`compare`); for each instant, the seconds until the end of the
     first tick after which the status frame's quantised signals differ from
     what they were at that instant and stay different for ``hold_ticks``
-    ticks (a blip between two status frames is never on the bus). What a
+    ticks (default: a status cycle; a blip between two status frames is never on the bus). What a
     valve with friction, a latch or a delay does after a step depends on
     its state, so a rig's command-to-status latency is judged against this,
     step by step. NaN where nothing changes before the end of ``sent``.
     """
     from ..simulate import simulate
 
+    hold_ticks = status_cycle_ticks(inst, rate_hz) if hold_ticks is None else hold_ticks
     times, inputs = decode_commands(inst, model, sent)
     t0 = times[0]
     horizon = max(max(t_commands) - t0 + 2.0, times[-1] - t0)

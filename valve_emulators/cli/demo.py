@@ -10,7 +10,7 @@ from .common import fail
 
 def register(sub: argparse._SubParsersAction) -> None:
     from ..demo import SCRIPTS
-    from ..rig.session import BUS_CHOICES
+    from ..rig.session import add_bus_option
 
     p = sub.add_parser("demo", help="run the valve emulators with a scripted driver, live status, CSV and PNG",
                        description="Start the default rig (each valve its own node and its own CAN endpoint: node "
@@ -29,10 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="compare what the status frames carried with `simulate` of the recorded commands "
                    "(each at its send instant) and fail (exit 1) if any signal's RMS difference exceeds SHARE "
                    "of its range (default 0.01 = 1 %%); writes demo_check.md")
-    p.add_argument("--bus", choices=BUS_CHOICES, default=None,
-                   help="the CAN bus instead of the rig file's (auto: SocketCAN vcan0 if present, else the python-can "
-                   "virtual bus with every node in this process); udp_loopback: every valve node its own process, "
-                   "the frames UDP multicast on this host's loopback (no kernel CAN needed)")
+    add_bus_option(p)
     p.add_argument("--can-log", metavar="FILE", default=None,
                    help="record every frame on the CAN bus (commands and status) to FILE: .log (candump -L), .asc "
                    "or .blf; `ecu --replay FILE` sends its command frames again")

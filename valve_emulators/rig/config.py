@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from ..models import VALVES, create, model_class
+from ..models.base import ValveModel
 from ..params import (
     PHYSICS,
     Parameter,
@@ -89,6 +90,22 @@ class ValveInstance:
 
 
 CAN_PATHS = ("in_node", "bridge")
+
+
+
+def instance_model(inst: ValveInstance) -> tuple[ValveModel, float]:
+    """The model and tick rate the node of ``inst`` runs (for the offline replay)."""
+    file_params = ParameterFile.load(inst.params) if inst.params else None
+    node = dict(file_params.node) if file_params else {}
+    variant = inst.settings.get("model", node["model"].value if "model" in node else None)
+    model = create(inst.valve, variant=None if variant is None else str(variant), overrides=inst.physics,
+                   params_file=inst.params)
+    rate = inst.settings.get("rate_hz")
+    if rate is None:
+        rate = node["rate_hz"].value if "rate_hz" in node else None
+    if rate is None:
+        rate = model.node_rate_hz
+    return model, float(rate)
 
 
 @dataclass

@@ -38,6 +38,14 @@ from .supervisor import Supervisor, can_bus_of, in_node_namespaces
 BUS_CHOICES = ("auto", "socketcan", "udp_loopback", "virtual")
 
 
+def add_bus_option(parser: Any) -> None:
+    """``--bus`` (an argparse parser's), as ``demo``, ``bench can`` and ``bench soak`` take it."""
+    parser.add_argument("--bus", choices=BUS_CHOICES, default=None,
+                        help="the CAN bus instead of the rig file's (auto: SocketCAN vcan0 if present, else the "
+                        "python-can virtual bus with every node in this process); udp_loopback: every valve node "
+                        "its own process, the frames UDP multicast on this host's loopback (no kernel CAN needed)")
+
+
 class RigSession:
     """Start, watch and stop a rig and its CAN bus (see the module docstring)."""
 

@@ -27,10 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from ..models import create, model_class
+from ..models import model_class
 from ..models.base import ValveModel
-from ..params import PHYSICS, ParameterFile
-from ..rig.config import BridgeSpec, RigSpec, SupervisorSpec, ValveInstance, load_rig
+from ..params import PHYSICS
+from ..rig.config import BridgeSpec, RigSpec, SupervisorSpec, ValveInstance, instance_model, load_rig
 from ..simulate import Trace, read_csv, signal_units, simulate, write_csv
 from .ros import NodeProcess, Probe
 
@@ -63,19 +63,6 @@ def valve_instance(valve: str, namespace: str = "/", parameters: Mapping[str, An
                          physics, settings)
 
 
-def instance_model(inst: ValveInstance) -> tuple[ValveModel, float]:
-    """The model and tick rate the node of ``inst`` runs (for the offline replay)."""
-    file_params = ParameterFile.load(inst.params) if inst.params else None
-    node = dict(file_params.node) if file_params else {}
-    variant = inst.settings.get("model", node["model"].value if "model" in node else None)
-    model = create(inst.valve, variant=None if variant is None else str(variant), overrides=inst.physics,
-                   params_file=inst.params)
-    rate = inst.settings.get("rate_hz")
-    if rate is None:
-        rate = node["rate_hz"].value if "rate_hz" in node else None
-    if rate is None:
-        rate = model.node_rate_hz
-    return model, float(rate)
 
 
 def _ns_join(namespace: str, name: str) -> str:
