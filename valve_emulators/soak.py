@@ -149,14 +149,13 @@ def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
     ``bus``: the CAN bus instead of the rig file's (:class:`~.rig.session.RigSession`).
     """
     from .demo import SCRIPTS
-    from .models import create
+    from .rig.config import instance_model
     from .rig.session import RigSession
 
     session = RigSession(rig, log_dir, bus=bus)
     samples = []
     for inst in rig.valves:
-        model = create(inst.valve)
-        rate = float(inst.settings.get("rate_hz") or model.node_defaults["rate_hz"].value)
+        _, rate = instance_model(inst)
         samples.append(NodeSamples(inst.node_name, inst.namespace, inst.valve, rate))
     if not quiet:
         print(f"soak: {session.description}", flush=True)
