@@ -212,12 +212,12 @@ def test_the_fast_frame_layout_packs_and_unpacks_exactly_as_cantools():
     """Every shipped frame, random values (and values half-way between two raw steps: the rounding)."""
     import random
 
-    from valve_emulators.can.frames import _Layout
+    from valve_emulators.can.frames import Layout
 
     rng = random.Random(7)
     for inst in load().instances:
         for frame in [inst.command, *inst.statuses]:
-            layout = _Layout(frame.message)
+            layout = Layout(frame.message)
             assert layout.fast, frame.name
             for _ in range(500):
                 physical = {}

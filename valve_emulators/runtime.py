@@ -52,6 +52,7 @@ from .models.base import ValveModel
 from .process import OutputThread, feeder_priority, fifo_this_thread, gc_status, normal_gc, quiet_gc, timer_slack_1us
 from .stepper import FixedRateStepper
 from .stepper import realtime as rt
+from .stepper.transmit import TI_EVERY, Transmitter
 
 OK_LEVEL, WARN_LEVEL, ERROR_LEVEL = 0, 1, 2
 DEFAULT_MAX_CATCH_UP_S = 0.1
@@ -136,6 +137,9 @@ class ValveRuntime:
         self.rest_resets = 0
         self.stepper = self._new_stepper(model, rate_hz, None, model.default_inputs())
         self._outputs = rt.OutputRing(len(model.outputs))
+        #: frames the real-time loop sends itself (:meth:`add_frame`, :mod:`.stepper.transmit`)
+        self.transmitter = Transmitter()
+        self._frame_rates: dict[int, float] = {}
         self._sinks: list[_Sink] = []
         self._publish_sink: _Sink | None = None
         self._publish_rate_hz = float(publish_rate_hz)
@@ -275,6 +279,17 @@ class ValveRuntime:
         self._output_thread.changed.set()
         return sink
 
+    def add_frame(self, rate_hz: float) -> int:
+        """A row of :attr:`transmitter` for a frame the real-time loop sends at ``rate_hz``, on grid ticks.
+
+        The caller fills the row (what to pack, where to send:
+        :mod:`valve_emulators.can.compiled`) and arms it; until then it is not sent.
+        """
+        row = self.transmitter.claim()
+        self._frame_rates[row] = float(rate_hz)
+        self.transmitter.ints[row, TI_EVERY] = self._every(rate_hz)
+        return row
+
     def remove_sink(self, sink: _Sink) -> None:
         with self._lock:
             self._sinks = [s for s in self._sinks if s is not sink]
@@ -340,6 +355,8 @@ class ValveRuntime:
         for sink in self._sinks:
             sink.every = self._every(sink.rate_hz)
             sink.next_k = 0
+        for row, rate in self._frame_rates.items():
+            self.transmitter.ints[row, TI_EVERY] = self._every(rate)
         self._output_thread.changed.set()
         if staged_reset is not None:
             self._apply_reset(staged_reset)
@@ -373,6 +390,7 @@ class ValveRuntime:
         c[rt.CK_K] = 0
         self._t_base = self.stepper.time
         self._origin_s = origin_ns * 1e-9  # (a Python float: read at every hand-over)
+        self.transmitter.regrid()
         self.stepper.reset(self.stepper.state, time=self.stepper.time)
         self.input_timeout_s = self._input_timeout_s
 
@@ -421,7 +439,7 @@ class ValveRuntime:
                     continue
                 clock[rt.CK_STOP] = 0
             self.stepper.realtime_chunk(clock, self._t_base, self.inbox, self._hist, timespec,
-                                        self._watched, self._safe, self._outputs)
+                                        self._watched, self._safe, self._outputs, self.transmitter)
 
     def _due_ns(self) -> int | None:
         """When the output thread (:class:`~valve_emulators.process.OutputThread`) next serves this runtime."""

@@ -52,16 +52,21 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import can
 import numpy as np
 
 from ..process import fifo_this_thread
 from . import bus as busmod
+from . import compiled
+from .compiled import RawEndpoint
 from .dbc import FAULT, STALE
 from .frames import DROP_REASONS, ID_CONFLICT, UNKNOWN_ID, FrameDecoder, FrameEncoder
 from .mapping import BridgeConfig, FrameConfig, InstanceConfig
+
+if TYPE_CHECKING:
+    from ..stepper.transmit import Transmitter
 
 OK_LEVEL, WARN_LEVEL, ERROR_LEVEL = 0, 1, 2
 #: the shortest sleep of the supervision thread (s): deadlines closer than this are met this late
@@ -108,6 +113,13 @@ class _Status:
         self.pending_since: float | None = None  # wall time of the oldest value not yet on the bus
         self.last_push_wall = 0.0
         self.pushed: list[bytes] | None = None  # the frames the task cycles through now
+        #: (transmitter, row) of a valve's real-time loop that may send this frame (:meth:`CanBridge.send_from_loop`)
+        self.loop: tuple[Transmitter, int] | None = None
+        self.loop_endpoint: RawEndpoint | None = None  # set while the bus is up and the loop can send on it
+        self.loop_armed = False
+        self.loop_sent = 0  # the loop's frames counted into frames_out so far
+        self.loop_errors = 0
+        self.loop_hold_until = -np.inf  # the instance is marked down: the Python way until then
 
 
 class _Instance:
@@ -308,13 +320,33 @@ class CanBridge:
         self.supervisor.report_fault(error)
         self._wake.set()
 
+    def send_from_loop(self, namespace: str, frame_name: str, transmitter: Transmitter, row: int) -> None:
+        """Let a real-time loop send the status frame ``frame_name`` of ``namespace`` (:mod:`.compiled`).
+
+        ``row`` of ``transmitter`` must describe the frame already
+        (:func:`.compiled.describe`). While the bus is up and is a socket the
+        loop can write (SocketCAN, ``udp_loopback``), the loop sends it at the
+        end of every tick it is due and this endpoint only keeps its flags
+        (Fault, Stale) and counts; elsewhere, and while the instance is
+        marked down, the frame goes the Python way (its E2E counter goes on).
+        """
+        st = next((st for st in self._by_ns[namespace].statuses if st.frame.name == frame_name), None)
+        if st is None:
+            raise KeyError(f"{namespace} has no status frame {frame_name!r}")
+        st.loop = (transmitter, row)
+
     def _on_up(self, bus: can.BusABC) -> None:
         self._bus = bus
+        with self._tx_lock:
+            for inst in self.instances:
+                for st in inst.statuses:
+                    st.loop_endpoint = compiled.raw_endpoint(bus, st.frame) if st.loop is not None else None
         if self.transmit == "periodic" and self.align_status_s is None:
             with self._tx_lock:
                 for inst in self.instances:
                     for st in inst.statuses:
-                        self._start_task(bus, st)
+                        if st.loop_endpoint is None:
+                            self._start_task(bus, st)
         if hasattr(bus, "set_inline_receiver"):  # in-process bus: frames are checked in the sender's thread
             bus.set_inline_receiver(self.on_message)
         # (on the in-process bus the notifier gets only what plain python-can VirtualBus senders queue)
@@ -331,6 +363,11 @@ class CanBridge:
         st.last_push_wall = self.wallclock()
 
     def _on_down(self) -> None:
+        with self._tx_lock:  # before the socket closes under the loop
+            for inst in self.instances:
+                for st in inst.statuses:
+                    self._disarm_loop(st)
+                    st.loop_endpoint = None
         bus, self._bus = self._bus, None
         if bus is not None and hasattr(bus, "set_inline_receiver"):
             bus.set_inline_receiver(None)
@@ -480,6 +517,10 @@ class CanBridge:
             inst.down_until = self.clock() + hold_s
             inst.downs += 1
             inst.set_stale(True)
+            with self._tx_lock:
+                for st in inst.statuses:
+                    self._disarm_loop(st)
+                    st.loop_hold_until = inst.down_until
         if self.supervisor.connected:
             for st in inst.statuses:
                 self._push(st)
@@ -521,9 +562,48 @@ class CanBridge:
         if inst.stale:
             inst.set_stale(False)
 
+    def _disarm_loop(self, st: _Status) -> None:
+        """(under the transmit lock) The loop stops sending ``st``; its E2E counter goes on here."""
+        if st.loop_armed and st.loop is not None:
+            transmitter, row = st.loop
+            st.encoder.next_counter = transmitter.disarm(row)
+            st.loop_armed = False
+            self._count_loop(st)
+
+    def _count_loop(self, st: _Status) -> None:
+        transmitter, row = st.loop
+        sent, errors = transmitter.sent(row), transmitter.errors(row)
+        st.frames_out += sent - st.loop_sent
+        st.pushes += sent - st.loop_sent
+        st.loop_sent = sent
+        if errors > st.loop_errors:
+            st.loop_errors = errors
+            self.report_fault(f"{st.frame.name}: {errors} send(s) from the real-time loop failed")
+
+    def _push_loop(self, st: _Status) -> None:
+        """(under the transmit lock) ``st`` sent by the loop: its flags to the loop, its frames counted."""
+        transmitter, row = st.loop
+        with self._lock:
+            flags = st.encoder.flag_word()
+            st.dirty = False
+        transmitter.set_flags(row, flags)
+        if not st.loop_armed:
+            task, st.task = st.task, None
+            if task is not None:  # the Python way had taken over meanwhile (a hold): the loop alone sends
+                task.stop()
+                st.pushed = None
+            compiled.bind(transmitter, row, st.loop_endpoint)
+            transmitter.arm(row, st.encoder.next_counter)
+            st.loop_armed = True
+        self._count_loop(st)
+        st.last_push_wall = self.wallclock()
+
     def _push(self, st: _Status) -> None:
         """The newest values of ``st`` onto the bus (periodic: into its task, if they changed)."""
         with self._tx_lock:
+            if st.loop_endpoint is not None and self._bus is not None and self.clock() >= st.loop_hold_until:
+                self._push_loop(st)
+                return
             if self.transmit == "direct":
                 bus = self._bus
                 if bus is None:
@@ -648,6 +728,8 @@ class CanBridge:
                 "unknown_ids": dict(self.unknown_ids),
                 "error_frames": self.error_frames,
                 "pushes": {st.frame.label: st.pushes for i in self.instances for st in i.statuses},
+                # the status frames the valve's real-time loop sends now (:meth:`send_from_loop`)
+                "from_loop": {st.frame.label: st.loop_armed for i in self.instances for st in i.statuses},
             }
 
     def diagnostics(self) -> list[DiagnosticStatus]:

@@ -51,7 +51,7 @@ class E2EConfigError(ValueError):
 
 
 @cache
-def _crc8_table(poly: int) -> bytes:
+def crc8_table(poly: int) -> bytes:
     """crccheck's CRC-8 of every single byte (init 0, no final XOR): the byte-wise lookup table.
 
     crccheck computes bit by bit (about 12 us for a 7-byte frame against
@@ -64,8 +64,8 @@ def _crc8_table(poly: int) -> bytes:
 
 def crc8(data: bytes | bytearray, poly: int = Crc8SaeJ1850.poly(), init: int = Crc8SaeJ1850.initvalue(),
          xor_out: int = Crc8SaeJ1850.xor_output()) -> int:
-    """Non-reflected CRC-8 (crccheck's, through :func:`_crc8_table`); the defaults are CRC-8/SAE-J1850."""
-    table = _crc8_table(poly)
+    """Non-reflected CRC-8 (crccheck's, through :func:`crc8_table`); the defaults are CRC-8/SAE-J1850."""
+    table = crc8_table(poly)
     c = init
     for b in data:
         c = table[c ^ b]
@@ -190,6 +190,16 @@ class E2EProfile:
         crc_zero = self.crc_of(zero)
         self._crc_delta = [self.crc_of(self._counter_patterns[c].to_bytes(self.length, "little")) ^ crc_zero
                            for c in range(self.counter_modulo)]
+
+    @property
+    def counter_mask(self) -> int:
+        """The counter's bits in the little-endian frame word."""
+        return self._counter_mask
+
+    @property
+    def counter_patterns(self) -> tuple[int, ...]:
+        """The counter's bits in the frame word for each value 0 .. modulo-1."""
+        return tuple(self._counter_patterns[:self.counter_modulo])
 
     # -- layout helpers -----------------------------------------------------------
     def _signal(self, name: str) -> Any:

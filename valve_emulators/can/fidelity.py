@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from ..models.base import ValveModel
-from .frames import _Layout
+from .frames import Layout
 from .mapping import InstanceConfig
 
 
@@ -47,7 +47,7 @@ class Fidelity:
 
 def command_values(inst: InstanceConfig, sent: list[tuple[float, bytes]]) -> tuple[np.ndarray, np.ndarray]:
     """``(times, values)``: each sent command frame's signals (columns: ``inst.command_topics``), DBC-decoded."""
-    layout = _Layout(inst.command.message)
+    layout = Layout(inst.command.message)
     specs = inst.command.signals
     values = np.empty((len(sent), len(specs)))
     for i, (_t, data) in enumerate(sent):
@@ -59,7 +59,7 @@ def command_values(inst: InstanceConfig, sent: list[tuple[float, bytes]]) -> tup
 def decode_commands(inst: InstanceConfig, model: ValveModel,
                     sent: list[tuple[float, bytes]]) -> tuple[np.ndarray, np.ndarray]:
     """``(times, inputs)``: the model inputs each sent command frame set (DBC-quantised), from then on."""
-    layout = _Layout(inst.command.message)
+    layout = Layout(inst.command.message)
     names = model.input_names()
     u = model.default_inputs().astype(float)
     times, rows = [], []

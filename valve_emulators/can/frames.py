@@ -26,7 +26,7 @@ DROP_REASONS = (UNKNOWN_ID, NOT_DATA_FRAME, WRONG_LENGTH, BAD_CRC, REPEATED_COUN
                 ID_CONFLICT)
 
 
-class _Layout:
+class Layout:
     """Raw integer packing of a frame's signals without cantools in the loop.
 
     For frames whose signals are all little-endian integers (every frame of
@@ -90,7 +90,7 @@ class FrameDecoder:
         self.profile = frame.profile
         self.counter = frame.profile.new_counter_check()
         self._message = frame.message
-        self._layout = _Layout(frame.message)
+        self._layout = Layout(frame.message)
         self._specs = frame.signals
         self._flags = [s.name for s in frame.message.signals if s.name in FLAG_SIGNALS]
         self.last_counter: int | None = None
@@ -142,7 +142,7 @@ class FrameEncoder:
         self.frame = frame
         self.profile = frame.profile
         self._message = frame.message
-        self._layout = _Layout(frame.message)
+        self._layout = Layout(frame.message)
         self._specs = {s.topic: s for s in frame.signals}
         self.values: dict[str, float] = {t: s.clip(0.0) for t, s in self._specs.items()}
         if initial:
@@ -152,7 +152,8 @@ class FrameEncoder:
         self.saturated: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
         self._zero_e2e = {frame.profile.counter_signal: 0, frame.profile.crc_signal: 0}
-        self._counter = 0  # for single-frame senders (next_frame)
+        #: the counter of the next single frame (:meth:`next_frame`; a sender that takes over sets it)
+        self.next_counter = 0
         self._payload: bytes | None = None  # cached until a value or flag changes
         self._frames: list[bytes] | None = None
         self._frames_of = b""
@@ -181,6 +182,14 @@ class FrameEncoder:
             self.flags[name] = 1 if on else 0
             self._payload = None
 
+    def flag_word(self) -> int:
+        """The raw bits of the flags (Fault, Stale) in the little-endian frame word."""
+        word = 0
+        for name, start, length, _signed, _scale, _offset in self._layout.fields:
+            if name in self.flags:
+                word |= (self.flags[name] & ((1 << length) - 1)) << start
+        return word
+
     def payload(self) -> bytearray:
         """The frame bytes with counter 0 and no CRC yet."""
         if self._payload is None:
@@ -205,6 +214,6 @@ class FrameEncoder:
 
     def next_frame(self) -> bytes:
         """A single protected frame with the next counter (for senders that send each frame themselves)."""
-        data = bytes(self.profile.protect(self.payload(), self._counter))
-        self._counter = (self._counter + 1) % self.profile.counter_modulo
+        data = bytes(self.profile.protect(self.payload(), self.next_counter))
+        self.next_counter = (self.next_counter + 1) % self.profile.counter_modulo
         return data

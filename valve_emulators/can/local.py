@@ -4,8 +4,9 @@
 to one instance of a :class:`~.bridge.CanBridge` endpoint: accepted command
 frames go straight into the runtime's inbox with their receive timestamps
 (the edge lands inside the tick it arrived in), and every status frame is
-updated from the runtime's real-time thread once per status cycle, on grid
-ticks, so its data is the newest tick's. A valve node with a CAN interface
+sent by the runtime's real-time loop at the end of the tick it describes
+(:mod:`.compiled`) or, where the loop cannot, updated from the output thread
+once per status cycle, on grid ticks. A valve node with a CAN interface
 does exactly this for its own instance (:mod:`valve_emulators.nodes.valve_node`).
 
 :class:`LocalRig` runs a runtime for every instance of a mapping whose valve
@@ -24,6 +25,7 @@ from typing import Any
 
 from ..models import VALVES, create
 from ..runtime import ValveRuntime
+from . import compiled
 from .bridge import CanBridge
 from .mapping import BridgeConfig, InstanceConfig
 from .mapping import load as load_mapping
@@ -64,8 +66,14 @@ def status_alignment_s(rate_hz: float) -> float:
     return 1.0 / rate_hz
 
 
-def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime) -> list[str]:
-    """Status frames of ``namespace`` from ``runtime``'s real-time thread, one sink per frame.
+def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime, *, from_loop: bool = True) -> list[str]:
+    """Status frames of ``namespace`` from ``runtime``, one output-thread sink per frame.
+
+    With ``from_loop`` every frame the compiled loop can pack
+    (:func:`.compiled.unsupported`) is sent by the real-time loop itself at
+    the end of the tick it describes, wherever the bus is a socket
+    (SocketCAN, ``udp_loopback``); the sink then only keeps the endpoint's
+    view (flags, Stale, counts). Elsewhere the sink sends it.
 
     Returns warnings (a status cycle that is not a whole number of ticks
     drifts against the broadcast manager's cycle).
@@ -89,6 +97,10 @@ def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime) ->
                                   age_s=_age(runtime, t))
 
         runtime.add_sink(1.0 / frame.cycle_s, sink, f"CAN {frame.name}")
+        if from_loop and compiled.unsupported(frame) is None:
+            row = runtime.add_frame(1.0 / frame.cycle_s)
+            compiled.describe(runtime.transmitter, row, frame, dict((t, i) for i, t in index), {})
+            bridge.send_from_loop(namespace, frame.name, runtime.transmitter, row)
     return warnings
 
 

@@ -98,6 +98,11 @@ def exact_ids(filters: can.typechecking.CanFilters | None) -> list[tuple[int, bo
     return out
 
 
+def _sockaddr_in(address: str, port: int) -> bytes:
+    """``struct sockaddr_in`` (Linux: family in host order, port and address in network order)."""
+    return struct.pack("=H", socket.AF_INET) + struct.pack("!H", port) + socket.inet_aton(address) + bytes(8)
+
+
 class LoopbackUdpBus(can.BusABC):
     """A python-can bus whose frames are UDP multicast datagrams on this host (see the module docstring).
 
@@ -185,6 +190,15 @@ class LoopbackUdpBus(can.BusABC):
             self._tx.sendto(packet, (group_address(_ALL_KEY), self._port))
         except OSError as exc:
             raise can.CanOperationError(f"udp_loopback {self._name}: send: {exc}") from exc
+
+    def raw_endpoint(self, arbitration_id: int, extended: bool, dlc: int) -> tuple[int, bytes, int, list[bytes]]:
+        """``(socket, packet, data offset, addresses)``: how compiled code sends one classic data frame as
+        :meth:`send` does (the packet with zero data; ``struct sockaddr_in`` of the ID's group and the all-group)."""
+        packet = _HEADER.pack(_MAGIC, _VERSION, _EXT if extended else 0, self._tag, self._me, arbitration_id,
+                              dlc) + bytes(dlc)
+        addresses = [_sockaddr_in(group_address(key), self._port)
+                     for key in (group_key(arbitration_id, extended), _ALL_KEY)]
+        return self._tx.fileno(), packet, _HEADER.size, addresses
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline = None if timeout is None else time.monotonic() + timeout

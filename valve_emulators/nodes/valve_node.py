@@ -161,6 +161,10 @@ class ValveNode(Node):
         for name, (desc, default) in _CAN_PARAMETERS.items():
             self.declare_parameter(name, default, ParameterDescriptor(
                 type=ParameterType.PARAMETER_STRING, description=desc + " (set at start only)", read_only=True))
+        self.declare_parameter("can_status_from_loop", True, ParameterDescriptor(
+            type=ParameterType.PARAMETER_BOOL, read_only=True, description=(
+                "status frames packed and sent by the real-time loop at the end of the tick they describe "
+                "(SocketCAN, udp_loopback; docs/can.md); false: by the output thread (set at start only)")))
         overrides = {}
         for pname, par in defaults.parameters.items():
             full = f"{PHYSICS}.{pname}"
@@ -247,7 +251,8 @@ class ValveNode(Node):
         bridge = CanBridge(config, RuntimeLink({ns: self.runtime}), interface=interface, channel=channel,
                            transmit=transmit_mode(interface), align_status_s=status_alignment_s(self.runtime.rate_hz),
                            receive_priority=feeder_priority(self.runtime.realtime_priority, 1))
-        for warning in connect_runtime(bridge, ns, self.runtime):
+        from_loop = bool(self.get_parameter("can_status_from_loop").value)
+        for warning in connect_runtime(bridge, ns, self.runtime, from_loop=from_loop):
             self.get_logger().warn(warning)
         bridge.start()
         self.can = _CanEndpoint(bridge, ns)

@@ -25,6 +25,7 @@ from . import realtime as _rt
 from . import trbdf2 as _t
 from .ticks import EVENT_EPS
 from .ticks import run_ticks as _run_ticks
+from .transmit import Transmitter
 from .trbdf2 import CAPPED, FAILED, OK
 
 if TYPE_CHECKING:
@@ -52,6 +53,7 @@ class Kernels:
 
 
 _KERNELS: dict[type, Kernels] = {}
+_NO_FRAMES = Transmitter(rows=0)  # (the loop reads its arrays, never writes them)
 
 
 def kernels_for(model_cls: type) -> Kernels:
@@ -272,14 +274,15 @@ class FixedRateStepper:
 
     def realtime_chunk(self, clock: np.ndarray, t_base: float, inbox: _rt.Inbox, hist: np.ndarray,
                        timespec: np.ndarray, watched: np.ndarray | None = None, safe: np.ndarray | None = None,
-                       outputs: _rt.OutputRing | None = None) -> int:
+                       outputs: _rt.OutputRing | None = None, transmitter: Transmitter | None = None) -> int:
         """Run grid ticks on the CLOCK_MONOTONIC grid in ``clock`` until ``CK_STOP`` or ``CK_K_END``, without the GIL.
 
         Tick ``k`` of the grid is model time ``t_base + [k, k+1] dt``; late
         ticks are caught up, very late ones jumped (the state held). Inputs come
         from ``inbox`` at their receive times; ``watched``/``safe`` are the
         watchdog's inputs and values; every tick's outputs go to ``outputs``;
-        statistics to ``clock`` and ``hist``. See
+        statistics to ``clock`` and ``hist``; the armed frames of ``transmitter``
+        leave from the loop (:mod:`.transmit`). See
         :mod:`valve_emulators.stepper.realtime`. Afterwards :attr:`time` is
         ``t_base + clock[CK_K] dt``.
         """
@@ -290,12 +293,14 @@ class FixedRateStepper:
             safe = np.zeros(n_in)
         if outputs is None:
             outputs = _rt.OutputRing(n_out, 2)
+        if transmitter is None:
+            transmitter = _NO_FRAMES
         snap, snap_i = self._replay_snapshot(clock, t_base)
         rc = self._k.rt_chunk(
             self.x, self.u, self._p, self._ctl, self._atol, self._xscale, self._jac, self._lu, self._piv,
             self._work, self._stats, clock, float(t_base), self.dt, inbox.time_ns, inbox.index,
             inbox.value, inbox.counters, self._rest, hist, timespec, watched, safe, outputs.values, outputs.time,
-            snap, snap_i,
+            snap, snap_i, transmitter.ints, transmitter.sigs, transmitter.data,
         )
         self._chunk_end = (self.x.copy(), self.u.copy(), id(clock), int(clock[_rt.CK_ORIGIN]), float(t_base))
         self._t0 = float(t_base)

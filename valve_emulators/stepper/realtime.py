@@ -34,6 +34,10 @@ no other thread of the process can delay a tick by holding the GIL.
   stopped): the work is bounded; model time jumps forward to the newest due
   tick with the state held (``CK_JUMPS``, ``CK_JUMPED`` ticks), so the lag is
   back within one tick at once.
+* Frames: after a tick that ended on time, the armed frames of a
+  :class:`~.transmit.Transmitter` that are due are packed from its outputs and
+  sent from here (:func:`~.transmit.transmit`): a status frame leaves within
+  microseconds of the end of the tick it describes, whatever holds the GIL.
 * Watchdog: with ``CK_WD_TIMEOUT`` > 0, no event on a ``watched`` input for
   that long applies the ``safe`` inputs at the start of a tick (``CK_WD_TRIPPED``,
   ``CK_WD_TRIPS``); the next watched event clears it. An event feeds it with
@@ -62,6 +66,7 @@ import numpy as np
 from ..jit import njit
 from .clock import monotonic_ns, sleep_until_ns  # noqa: F401  (globals of the template)
 from .ticks import EVENT_EPS
+from .transmit import transmit
 from .trbdf2 import CTL_H, FAILED, OK
 
 # int64 ``clock`` vector shared with Python
@@ -124,7 +129,7 @@ def _account(rc, worst, x, x_rest, clock):  # pragma: no cover - compiled
 
 def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_base, dt,
              ev_ns, ev_idx, ev_val, ev_ctr, x_rest, hist, ts, watched, safe, obuf, otime,
-             snap, snap_i):  # pragma: no cover
+             snap, snap_i, tx_ints, tx_sigs, tx_data):  # pragma: no cover
     """Run grid ticks until ``CK_STOP`` or ``clock[CK_K]`` reaching ``CK_K_END``; returns the worst status."""
     period = clock[CK_PERIOD]
     origin = clock[CK_ORIGIN]
@@ -279,6 +284,8 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
         output(tb, x, u, p, obuf[oslot])  # noqa: F821
         otime[oslot] = tb
         clock[CK_OUT_SEQ] = seq + 1
+        if behind == 0 and tx_ints.shape[0] > 0:  # frames due at this tick end leave now (a catch-up: at its last)
+            transmit(tx_ints, tx_sigs, tx_data, k + 1, obuf[oslot], ts)
         clock[CK_K] = k + 1
         clock[CK_TICKS] += 1
         done = monotonic_ns(ts)

@@ -1,0 +1,151 @@
+"""Status frames sent by the valve's real-time loop: what to pack, and where to send it.
+
+The Python status path (output thread -> :meth:`.bridge.CanBridge.update_outputs`
+-> encoder -> ``bus.send``) hands a tick's outputs over some 0.1-0.5 ms after
+the tick, later when another thread holds the GIL; a frame sent after the
+*next* tick has ended carries data a tick older than the valve is (profiled
+in docs/realtime.md). Here a frame is described once, as arrays
+(:class:`~valve_emulators.stepper.transmit.Transmitter`), and the compiled
+loop packs and sends it at the end of the tick it describes.
+
+:func:`unsupported` says why a frame cannot go this way (it then stays on the
+Python path): big-endian, float or multiplexed signals, more than
+:data:`~valve_emulators.stepper.transmit.SIGNALS` signals, an E2E profile
+with its own CRC. :func:`raw_endpoint` gives the socket, packet template and
+addresses for a bus: SocketCAN (a ``struct can_frame`` written to its raw
+socket) and ``udp_loopback`` (:meth:`.udp.LoopbackUdpBus.raw_endpoint`);
+other buses (python-can's virtual bus: a queue, not a socket) have none.
+
+(The stepper's transmit module, hence numba, is imported only where a row
+is written: a bridge process without a runtime never loads it.)
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import TYPE_CHECKING, Any
+
+import can
+
+from .e2e import E2EProfile, crc8_table
+from .frames import Layout
+from .mapping import FrameConfig
+from .udp import LoopbackUdpBus
+
+if TYPE_CHECKING:
+    from ..stepper.transmit import Transmitter
+
+CAN_EFF_FLAG = 0x80000000
+_CAN_FRAME = struct.Struct("=IB3x8s")  # struct can_frame: id, len, pad, res0, len8_dlc, data
+
+
+class RawEndpoint:
+    """Where the loop sends one frame: a socket, a packet with the frame bytes at ``data_offset``, addresses."""
+
+    def __init__(self, fd: int, packet: bytes, data_offset: int, addresses: list[bytes]) -> None:
+        self.fd = fd
+        self.packet = packet
+        self.data_offset = data_offset
+        self.addresses = addresses
+
+
+def unsupported(frame: FrameConfig) -> str | None:
+    """Why ``frame`` cannot be sent from the loop (None: it can)."""
+    from ..stepper import transmit as tx
+
+    message = frame.message
+    layout = Layout(message)
+    if not layout.fast:
+        return "a big-endian, float or multiplexed signal"
+    if message.length > 8:
+        return "more than 8 data bytes"
+    if len(frame.signals) > tx.SIGNALS:
+        return f"more than {tx.SIGNALS} signals"
+    profile = frame.profile
+    if type(profile).crc_of is not E2EProfile.crc_of:
+        return f"the E2E profile {type(profile).__name__} computes its own CRC"
+    if profile.counter_modulo > tx.PATTERNS or len(profile.data_id) > 8:
+        return "an E2E counter or data ID longer than the loop's"
+    return None
+
+
+def raw_endpoint(bus: can.BusABC, frame: FrameConfig) -> RawEndpoint | None:
+    """The socket the loop writes ``frame`` to on ``bus``; None where the bus is not a socket the loop can use."""
+    if isinstance(bus, LoopbackUdpBus):
+        fd, packet, offset, addresses = bus.raw_endpoint(frame.frame_id, frame.is_extended, frame.message.length)
+        return RawEndpoint(fd, packet, offset, addresses)
+    sock = getattr(bus, "socket", None)
+    if type(bus).__name__ == "SocketcanBus" and sock is not None and not getattr(bus, "fd", False):
+        can_id = frame.frame_id | (CAN_EFF_FLAG if frame.is_extended else 0)
+        packet = _CAN_FRAME.pack(can_id, frame.message.length, bytes(8))
+        return RawEndpoint(sock.fileno(), packet, 8, [])
+    return None
+
+
+def describe(transmitter: Transmitter, row: int, frame: FrameConfig, output_index: dict[str, int],
+             initial: dict[str, float]) -> None:
+    """Fill ``row`` with what the loop packs for ``frame``: signals, counter patterns, CRC (see :func:`unsupported`)."""
+    from ..stepper import transmit as tx
+
+    why = unsupported(frame)
+    if why is not None:
+        raise ValueError(f"{frame.name}: not sent from the loop: {why}")
+    ints, sigs, data = transmitter.ints, transmitter.sigs, transmitter.data
+    message = frame.message
+    profile = frame.profile
+    specs = frame.signals
+    for s, spec in enumerate(specs):
+        sig = message.get_signal_by_name(spec.name)
+        sigs[row, s] = 0.0
+        sigs[row, s, tx.TF_OUTPUT] = output_index[spec.topic]
+        sigs[row, s, tx.TF_START] = sig.start
+        sigs[row, s, tx.TF_LENGTH] = sig.length
+        sigs[row, s, tx.TF_SIGNED] = 1.0 if sig.is_signed else 0.0
+        sigs[row, s, tx.TF_SCALE] = float(sig.scale)
+        sigs[row, s, tx.TF_OFFSET] = float(sig.offset)
+        sigs[row, s, tx.TF_MIN] = spec.minimum
+        sigs[row, s, tx.TF_MAX] = spec.maximum
+        sigs[row, s, tx.TF_LAST] = spec.clip(initial.get(spec.topic, 0.0))
+    ints[row, tx.TI_SIGNALS] = len(specs)
+    ints[row, tx.TI_LENGTH] = message.length
+    ints[row, tx.TI_MODULO] = profile.counter_modulo
+    ints[row, tx.TI_COUNTER_MASK] = profile.counter_mask
+    for c, pattern in enumerate(profile.counter_patterns):
+        ints[row, tx.TI_PATTERN + c] = pattern
+    ints[row, tx.TI_CRC_INDEX] = profile.crc_index
+    ints[row, tx.TI_CRC_INIT] = profile.crc_init
+    ints[row, tx.TI_CRC_XOR] = profile.crc_xor
+    ints[row, tx.TI_ID_LENGTH] = len(profile.data_id)
+    data[row, tx.TB_CRC_TABLE:tx.TB_CRC_TABLE + 256] = list(crc8_table(profile.poly))
+    data[row, tx.TB_DATA_ID:tx.TB_DATA_ID + len(profile.data_id)] = list(profile.data_id)
+
+
+def bind(transmitter: Transmitter, row: int, endpoint: RawEndpoint) -> None:
+    """Point ``row`` (disarmed) at ``endpoint``'s socket, packet template and addresses."""
+    from ..stepper import transmit as tx
+
+    ints, data = transmitter.ints, transmitter.data
+    if len(endpoint.packet) > tx.PACKET or len(endpoint.addresses) > 2 or any(
+            len(a) > tx.ADDRESS for a in endpoint.addresses):
+        raise ValueError("packet or socket address larger than the loop's template")
+    data[row, tx.TB_PACKET:tx.TB_PACKET + tx.PACKET] = 0
+    data[row, tx.TB_PACKET:tx.TB_PACKET + len(endpoint.packet)] = list(endpoint.packet)
+    for a, address in enumerate(endpoint.addresses):
+        base = tx.TB_ADDRESS + a * tx.ADDRESS
+        data[row, base:base + len(address)] = list(address)
+        ints[row, tx.TI_ADDRESS_LENGTH] = len(address)
+    ints[row, tx.TI_ADDRESSES] = len(endpoint.addresses)
+    ints[row, tx.TI_PACKET_LENGTH] = len(endpoint.packet)
+    ints[row, tx.TI_DATA_OFFSET] = endpoint.data_offset
+    ints[row, tx.TI_FD] = endpoint.fd
+
+
+def frame_bytes(transmitter: Transmitter, row: int, outputs: Any) -> bytes:
+    """What the loop would send for ``outputs`` now (the counter advances, nothing is sent): for tests."""
+    import numpy as np
+
+    from ..stepper import transmit as tx
+
+    n = tx.pack(transmitter.ints, transmitter.sigs, transmitter.data, row, np.asarray(outputs, dtype=np.float64))
+    off = tx.TB_PACKET + int(transmitter.ints[row, tx.TI_DATA_OFFSET])
+    return bytes(transmitter.data[row, off:off + n])
