@@ -167,3 +167,34 @@ def test_held_commands_go_out_through_send_periodic_and_an_update_keeps_the_coun
     assert 0.001 in pedal and 0.003 in pedal and pedal == sorted(pedal)
     # every 10 ms (the DBC cycle) while it ran: none early; a starved sender thread may skip some
     assert 0.5 * span / 0.01 <= len(got) <= span / 0.01 + 2, (len(got), span)
+
+
+def test_the_check_replays_on_the_valves_own_grid():
+    """A valve that is exactly the offline model, on a grid 0.4 tick off the first command: given its grid
+    (its node reports ``grid_origin_unix_s``) the check finds no difference; sampled on a grid of its own
+    from the first command it reports one that is only the grid's phase."""
+    from valve_emulators.can.fidelity import compare, decode_commands, quantised
+    from valve_emulators.can.frames import FrameEncoder
+    from valve_emulators.models import create
+    from valve_emulators.simulate import simulate
+
+    inst = next(i for i in load().instances if i.valve == "brake_valve")
+    model = create("brake_valve")
+    rate = 1000.0
+    enc = FrameEncoder(inst.command, command_defaults(inst))
+    sent = []
+    for k in range(200):  # 10 ms command frames: a pedal sine
+        t = 100.0 + k * 0.01 + 0.2e-3
+        enc.set("pedal_travel", 0.004 * (1.0 + np.sin(2 * np.pi * 3.0 * k * 0.01)))
+        sent.append((t, bytes(enc.payload())))
+    times, inputs = decode_commands(inst, model, sent)
+    grid = times[0] - 0.4e-3  # the valve's tick ends: ... grid + n ms ...
+    rig = simulate(model, np.r_[grid, times] - grid, np.vstack([inputs[:1], inputs]), rate, duration=1.9)
+    specs = [s for f in inst.statuses for s in f.signals if s.topic in model.output_names()]
+    columns = {s.topic: quantised(s, rig.column(s.topic)) for s in specs}
+    statuses = [(grid + k / rate + 50e-6, {t: float(c[k]) for t, c in columns.items()})
+                for k in range(5, len(rig.time), 2)]  # each frame 50 us after the end of the tick it carries
+    on_grid = compare(inst, model, rate, sent, statuses, grid_origin=grid - 7 / rate)
+    assert max(r.rms_share for r in on_grid) < 1e-9
+    off_grid = compare(inst, model, rate, sent, statuses)
+    assert max(r.rms_share for r in off_grid) > 1e-3

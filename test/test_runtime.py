@@ -105,17 +105,35 @@ def test_an_event_that_reached_the_ring_after_its_tick_ran_runs_that_tick_again(
     assert float(st.outputs()[0]) == pytest.approx(_offline_with_edge(brake, 40, 5, 0.3e-3), rel=1e-9)
 
 
-def test_an_event_older_than_the_tick_just_run_is_applied_at_the_current_tick_start(brake):
+@pytest.mark.parametrize("back", [2, rt.REPLAY_TICKS])
+def test_an_event_a_few_ticks_late_runs_those_ticks_again(brake, back):
+    """Stamped 0.3 ms into tick 5, it reaches the ring only after tick 4 + back ran: the ticks from 5 on
+    run again with the edge in place, as offline."""
     st = FixedRateStepper(brake, 1000.0)
     clock = _grid(st, 40, max_late=100)
     inbox, hist, ts = rt.Inbox(), rt.new_hist(), np.zeros(2, dtype=np.int64)
-    clock[rt.CK_K_END] = 7  # ticks 0..6 have run: tick 5 is two back
+    clock[rt.CK_K_END] = 5 + back
     st.realtime_chunk(clock, 0.0, inbox, hist, ts)
     inbox.put(0, 0.2 * INCH, int(clock[rt.CK_ORIGIN] + 5 * clock[rt.CK_PERIOD] + 300_000))
     clock[rt.CK_K_END] = 40
     st.realtime_chunk(clock, 0.0, inbox, hist, ts)
+    assert clock[rt.CK_EV_LATE] == 1 and clock[rt.CK_EV_REPLAYED] == 1 and clock[rt.CK_REPLAYED_TICKS] == back
+    assert float(st.outputs()[0]) == pytest.approx(_offline_with_edge(brake, 40, 5, 0.3e-3), rel=1e-9)
+
+
+def test_an_event_older_than_the_ticks_on_record_is_applied_at_the_oldest_ones_start(brake):
+    st = FixedRateStepper(brake, 1000.0)
+    clock = _grid(st, 40, max_late=100)
+    inbox, hist, ts = rt.Inbox(), rt.new_hist(), np.zeros(2, dtype=np.int64)
+    clock[rt.CK_K_END] = 9  # ticks 0..8 have run: 5..8 are on record, tick 3 no longer
+    st.realtime_chunk(clock, 0.0, inbox, hist, ts)
+    inbox.put(0, 0.2 * INCH, int(clock[rt.CK_ORIGIN] + 3 * clock[rt.CK_PERIOD] + 300_000))
+    clock[rt.CK_K_END] = 40
+    st.realtime_chunk(clock, 0.0, inbox, hist, ts)
     assert clock[rt.CK_EV_LATE] == 1 and clock[rt.CK_EV_REPLAYED] == 0
-    assert float(st.outputs()[0]) == pytest.approx(_offline_with_edge(brake, 40, 7, 0.0), rel=1e-9)
+    assert clock[rt.CK_REPLAYED_TICKS] == rt.REPLAY_TICKS
+    assert float(st.outputs()[0]) == pytest.approx(_offline_with_edge(brake, 40, 9 - rt.REPLAY_TICKS, 0.0),
+                                                   rel=1e-9)
 
 
 def test_no_replay_across_a_change_of_the_state_between_chunks(brake):

@@ -440,6 +440,8 @@ class CanRun:
     statuses: dict[str, list[tuple[float, dict[str, float]]]]
     config: object  # the BridgeConfig of the rig's instances
     rig: object  # the RigSpec
+    #: per instance, the wall-clock instant of its node's grid index 0 (its diagnostics), None if unknown
+    grids: dict[str, float | None] = field(default_factory=dict)
 
 
 def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: Path,
@@ -515,15 +517,29 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
         with ecu._lock:
             sent = {ns: list(v) for ns, v in ecu.sent_log.items()}
             statuses = {ns: list(v) for ns, v in ecu.status_log.items()}
+        grids = _grids(session, rig)
         t0_wall = time.time() - (time.monotonic() - t0)
         for rec in recs:  # the CSV: every status frame, with the newest command sent before it
             rec.rows = _frame_rows(config.instance(rec.namespace), sent[rec.namespace], statuses[rec.namespace],
                                    t0_wall)
-        return CanRun(recs, session.description, sent, statuses, config, rig)
+        return CanRun(recs, session.description, sent, statuses, config, rig, grids)
     finally:
         if recorder is not None:
             print(f"logged {recorder.stop()} CAN frames to {can_log}", flush=True)
         session.stop()
+
+
+def _grids(session: object, rig: object) -> dict[str, float | None]:
+    """Each instance's grid (``grid_origin_unix_s`` in its node's newest diagnostics), for ``--check``."""
+    snap = session.monitor.all() if session.monitor is not None else {}
+    out: dict[str, float | None] = {}
+    for inst in rig.valves:
+        st = snap.get(inst.node_name)
+        try:
+            out[inst.namespace] = float(st.values["grid_origin_unix_s"]) if st is not None else None
+        except (KeyError, ValueError):
+            out[inst.namespace] = None
+    return out
 
 
 def _frame_rows(inst: object, sent: list[tuple[float, bytes]], statuses: list[tuple[float, dict[str, float]]],
@@ -553,7 +569,8 @@ def check(run: CanRun, goal: float = 0.01) -> tuple[str, bool]:
     for inst in run.rig.valves:
         model, rate = instance_model(inst)
         ns = inst.namespace
-        rows += compare(run.config.instance(ns), model, rate, run.sent[ns], run.statuses[ns])
+        rows += compare(run.config.instance(ns), model, rate, run.sent[ns], run.statuses[ns],
+                        grid_origin=run.grids.get(ns))
     ok = all(r.rms_share <= goal for r in rows)
     return format_table(rows, goal), ok
 

@@ -550,6 +550,7 @@ class ValveRuntime:
             "watchdog_trips": float(c[rt.CK_WD_TRIPS]),
             "late_events": float(c[rt.CK_EV_LATE]),
             "replayed_events": float(c[rt.CK_EV_REPLAYED]),
+            "replayed_ticks": float(c[rt.CK_REPLAYED_TICKS]),
         }
 
     def diagnostics(self) -> Diagnostics:
@@ -640,8 +641,10 @@ class ValveRuntime:
             "input_events": int(c[rt.CK_EVENTS]),
             "late_input_events": new["ev_late"],
             "late_input_event_max_us": ev_late_max * 1e-3,
-            # of the late ones, those whose tick was run again with them (stamped in the tick just run)
+            # of the late ones, those whose tick was run again with them (stamped in one of the last
+            # REPLAY_TICKS ticks), and the ticks run again for them
             "replayed_input_events": int(c[rt.CK_EV_REPLAYED]),
+            "replayed_ticks": int(c[rt.CK_REPLAYED_TICKS]),
             "rejected_inputs": rejected_total,
             "dropped_inputs": self.inbox.dropped,
             "watchdog": "tripped" if self.watchdog_tripped else "ok",
@@ -651,6 +654,9 @@ class ValveRuntime:
             "solver_substeps": stats.accepted,
             "solver_rejected_substeps": stats.rejected,
             "model_time_s": self.model_time(),
+            # the wall-clock (time.time) instant of grid index 0 and the tick: every tick ends on
+            # this grid, which an offline replay needs to sample where the valve does (demo --check)
+            "grid_origin_unix_s": f"{c[rt.CK_ORIGIN] * 1e-9 + (time.time() - time.monotonic()):.9f}",
         }
         return Diagnostics(level, message, {k: _fmt(v) for k, v in values.items()})
 

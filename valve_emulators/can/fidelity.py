@@ -6,9 +6,10 @@ receive, within microseconds) and every status frame it received (its bus
 timestamp and values). :func:`compare` decodes the command frames exactly as
 the valve did (DBC scaling, so the same quantised values), replays them
 through the very stepper the valve runs (:func:`valve_emulators.simulate.simulate`,
-each command placed at its send instant, held until the next), and compares
-every status frame with the offline output of the newest tick that had ended
-when the frame went out, quantised by the same DBC signal.
+each command placed at its send instant, held until the next, on the
+valve's own tick grid), and compares every status frame with the offline
+output of the newest tick that had ended when the frame went out, quantised
+by the same DBC signal.
 
 The figure is the RMS of rig minus offline over the status frames, as a share
 of the offline output's range over the run: 0 for a rig that emulates the
@@ -123,14 +124,25 @@ def model_responses(inst: InstanceConfig, model: ValveModel, rate_hz: float, sen
 
 
 def compare(inst: InstanceConfig, model: ValveModel, rate_hz: float, sent: list[tuple[float, bytes]],
-            statuses: list[tuple[float, dict[str, float]]]) -> list[Fidelity]:
-    """Rig (``statuses``) against ``simulate`` of the ``sent`` commands, per status signal."""
+            statuses: list[tuple[float, dict[str, float]]], grid_origin: float | None = None) -> list[Fidelity]:
+    """Rig (``statuses``) against ``simulate`` of the ``sent`` commands, per status signal.
+
+    ``grid_origin``: a wall-clock instant at which one of the valve's ticks
+    ended (its node reports it: ``grid_origin_unix_s``). The offline ticks
+    then end where the valve's do, so a frame is compared with the offline
+    state at the instant its data describe; without it the offline grid
+    starts at the first command, up to a tick off the valve's (at the EPVA's
+    fast lift edges that alone is worth several % of the range).
+    """
     from ..simulate import simulate
 
     if len(sent) < 2 or not statuses:
         raise ValueError(f"{inst.namespace}: nothing to compare ({len(sent)} commands, {len(statuses)} statuses)")
     times, inputs = decode_commands(inst, model, sent)
     t0 = times[0]
+    if grid_origin is not None:  # the valve's grid instant at or before the first command
+        t0 = grid_origin + np.floor((times[0] - grid_origin) * rate_hz + 1e-9) / rate_hz
+        times, inputs = np.r_[t0, times], np.vstack([inputs[:1], inputs])
     t_last = max(t for t, _ in statuses)
     result = simulate(model, times - t0, inputs, rate_hz, duration=t_last - t0)
     names = model.output_names()

@@ -27,7 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "topics: publish the commands on the valves' ROS topics")
     p.add_argument("--check", nargs="?", type=float, const=0.01, default=None, metavar="SHARE",
                    help="compare what the status frames carried with `simulate` of the recorded commands "
-                   "(each at its send instant) and fail (exit 1) if any signal's RMS difference exceeds SHARE "
+                   "(each at its send instant, on each valve's own tick grid) and fail (exit 1) if any signal's RMS "
+                   "difference exceeds SHARE "
                    "of its range (default 0.01 = 1 %%); writes demo_check.md")
     add_bus_option(p)
     p.add_argument("--can-log", metavar="FILE", default=None,

@@ -144,9 +144,10 @@ class FixedRateStepper:
         self._jac, self._lu, self._piv, self._work = ws["jac"], ws["lu"], ws["piv"], ws["work"]
         self._stats = np.zeros(_t.ST_SIZE, dtype=np.int64)
         self._y = np.zeros(len(model.outputs))
-        # the real-time loop's record of the tick it ran last (for a replay: realtime.py); rows x, u, ctl
-        self._snap = np.zeros((3, max(n, len(self.u), _t.CTL_SIZE)))
-        self._snap_i = np.zeros(_rt.SN_SIZE, dtype=np.int64)
+        # the real-time loop's record of the ticks it ran last (for a replay: realtime.py); rows x, u, ctl,
+        # the Jacobian, its LU factors, the pivots, the solver's work rows
+        self._snap = np.zeros((_rt.REPLAY_TICKS, 4 + 2 * n + _t.WORK_ROWS, max(n, len(self.u), _t.CTL_SIZE)))
+        self._snap_i = np.zeros((_rt.REPLAY_TICKS, _rt.SN_SIZE), dtype=np.int64)
         self._chunk_end: tuple[np.ndarray, np.ndarray, int, int, float] | None = None
         self._resets = 0
         self.time = 0.0
@@ -309,12 +310,12 @@ class FixedRateStepper:
         return int(rc)
 
     def _replay_snapshot(self, clock: np.ndarray, t_base: float) -> tuple[np.ndarray, np.ndarray]:
-        """The loop's record of the tick it ran last (for a replay: :mod:`.realtime`), kept across chunks
+        """The loop's record of the ticks it ran last (for a replay: :mod:`.realtime`), kept across chunks
         of one grid; forgotten if the state, the inputs or the grid changed since the last chunk returned."""
         end = self._chunk_end
         if (end is None or end[2] != id(clock) or end[3] != int(clock[_rt.CK_ORIGIN]) or end[4] != float(t_base)
                 or not np.array_equal(end[0], self.x) or not np.array_equal(end[1], self.u)):
-            self._snap_i[_rt.SN_VALID] = 0
+            self._snap_i[:, _rt.SN_VALID] = 0
         return self._snap, self._snap_i
 
     def warm_up(self) -> None:

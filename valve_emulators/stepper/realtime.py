@@ -18,13 +18,14 @@ no other thread of the process can delay a tick by holding the GIL.
   and the lag (wall time at the end of the tick minus the wall instant its
   model time stands for). An event that reached the ring only after its
   tick had run is counted (``CK_EV_LATE``, ``CK_EV_LATE_MAX``). If its
-  stamp lies in the tick just run, that tick is **run again** from the
-  state it started from (kept in ``snap``), with the event at its receive
-  instant among the ones it had (``CK_EV_REPLAYED``): a command that needed
-  up to a tick longer than its tick to reach the ring (the receive thread
-  woke late) acts where it would have acted on time. Only that tick's
-  output, already handed over, carried the old inputs. Older ones are
-  applied at the start of the current tick.
+  stamp lies in one of the last :data:`REPLAY_TICKS` ticks, the ticks from
+  that one on are **run again** from the state it started from (kept in
+  ``snap``), with the event at its receive instant among the ones they had
+  (``CK_EV_REPLAYED``, ``CK_REPLAYED_TICKS``): a command that needed up to
+  that long to reach the ring (the receive thread woke late) acts where it
+  would have acted on time. Only those ticks' outputs, already handed over,
+  carried the old inputs. Older ones are applied at the start of the
+  oldest tick on record (or of the current tick).
 * Late (the thread woke after the end of the *next* tick too): the missed
   ticks are run back to back without sleeping -- a catch-up -- each exactly as
   it would have run on time (same span, same inputs at their receive
@@ -100,10 +101,15 @@ CK_OUT_SEQ = 26  # outputs written to the output ring, cumulative
 CK_EV_LATE = 27  # events that reached the ring after their tick had run, cumulative
 CK_EV_LATE_MAX = 28  # ns: the latest of those since the last CK_RESET
 CK_EV_REPLAYED = 29  # of the late events, those whose tick was run again with them, cumulative
-CK_SIZE = 30
+CK_REPLAYED_TICKS = 30  # ticks run again for late events, cumulative
+CK_SIZE = 31
 
-# int64 ``snap_i``: the state a tick started from, kept for its replay (rows of ``snap``: x, u, ctl)
-SN_VALID = 0  # 1 while snap holds the start of tick SN_K
+#: a late event is replayed if its tick is one of the last this many (the work of a replay is bounded by it)
+REPLAY_TICKS = 4
+# int64 ``snap_i[k % REPLAY_TICKS]``: the state tick k started from, kept for a replay
+# (``snap[k % REPLAY_TICKS]``: rows x, u, ctl, the n_x rows of the Jacobian, of its LU factors, the pivots,
+# the solver's work rows)
+SN_VALID = 0  # 1 while the slot holds the start of tick SN_K
 SN_K = 1  # the grid index of that tick
 SN_FIRST = 2  # ring index of the first event that tick consumed
 SN_SIZE = 3
@@ -139,6 +145,8 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
     n_x = x.shape[0]
     n_ctl = ctl.shape[0]
     nbins = hist.shape[1]
+    n_snap = snap.shape[0]
+    n_work = work.shape[0]
     worst = OK
     eps = EVENT_EPS * dt
     while clock[CK_STOP] == 0 and (clock[CK_K_END] < 0 or clock[CK_K] < clock[CK_K_END]):
@@ -179,47 +187,77 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
         tb = t_base + (k + 1) * dt
         head = ev_ctr[0]
         tail = ev_ctr[1]
-        # events stamped in the tick just run that reached the ring after it ran: run it again with them
+        # events stamped in one of the last REPLAY_TICKS ticks that reached the ring after it ran: run the
+        # ticks from that one again with them (from the state it started from)
         j = tail
-        replay = False
+        oldest = start
         while j < head and ev_ns[j % n_ring] < start:
-            if ev_ns[j % n_ring] >= start - period:
-                replay = True
+            if ev_ns[j % n_ring] < oldest:
+                oldest = ev_ns[j % n_ring]
             j += 1
-        if (replay and snap_i[SN_VALID] != 0 and snap_i[SN_K] == k - 1
-                and head - snap_i[SN_FIRST] < n_ring - 1):  # (the slots since its first event still hold them)
-            first = snap_i[SN_FIRST]
+        kk = k
+        if j > tail:
+            kk = (oldest - origin) // period  # the tick the oldest late event belongs to
+            if kk < k - n_snap:
+                kk = k - n_snap
+            while kk < k and not (snap_i[kk % n_snap, SN_VALID] != 0 and snap_i[kk % n_snap, SN_K] == kk
+                                  and head - snap_i[kk % n_snap, SN_FIRST] < n_ring - 1):
+                kk += 1  # (no record of that tick's start, or its events' slots overwritten: a later one)
+        if kk < k:
+            r = kk % n_snap
+            first = snap_i[r, SN_FIRST]
             for i in range(n_x):
-                x[i] = snap[0, i]
+                x[i] = snap[r, 0, i]
             for i in range(n_in):
-                u[i] = snap[1, i]
+                u[i] = snap[r, 1, i]
             for i in range(n_ctl):
-                ctl[i] = snap[2, i]
+                ctl[i] = snap[r, 2, i]
+            for a in range(n_x):  # what the solver carries: the Jacobian and LU it may re-use, its work rows
+                piv[a] = np.int64(snap[r, 3 + 2 * n_x, a])
+                for b in range(n_x):
+                    jac[a, b] = snap[r, 3 + a, b]
+                    lu[a, b] = snap[r, 3 + n_x + a, b]
+                for b in range(n_work):
+                    work[b, a] = snap[r, 4 + 2 * n_x + b, a]
             stamps = np.empty(j - first, dtype=np.int64)
             for q in range(j - first):
                 stamps[q] = ev_ns[(first + q) % n_ring]
             order = np.argsort(stamps, kind="mergesort")  # by receive instant, arrival order within one
-            pa = ta - dt
-            pstart = start - period
-            t = pa
-            for q in range(j - first):
-                slot = (first + order[q]) % n_ring
-                te = pa + ((ev_ns[slot] - pstart) / period) * dt
-                if te > t + eps and te < ta - eps:
-                    rc = integrate(x, u, p, t, te, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
-                    worst = _account(rc, worst, x, x_rest, clock)
-                    t = te
-                u[ev_idx[slot]] = ev_val[slot]
-            h_keep = ctl[CTL_H]
-            rc = integrate(x, u, p, t, ta, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
-            if t > pa:
-                keep_step_after_split(ctl, h_keep)  # noqa: F821
-            worst = _account(rc, worst, x, x_rest, clock)
-            for q in range(tail, j):  # the replayed events, counted as consumed (late, replayed)
+            q = 0
+            for kr in range(kk, k):  # tick by tick, as they ran (and as offline)
+                pa = t_base + kr * dt
+                pb = pa + dt
+                pstart = origin + kr * period
+                t = pa
+                while q < j - first:
+                    slot = (first + order[q]) % n_ring
+                    if ev_ns[slot] > pstart + period:
+                        break  # belongs to a later tick
+                    te = pa + ((ev_ns[slot] - pstart) / period) * dt
+                    if te > t + eps and te < pb - eps:
+                        rc = integrate(x, u, p, t, te, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+                        worst = _account(rc, worst, x, x_rest, clock)
+                        t = te
+                    u[ev_idx[slot]] = ev_val[slot]
+                    q += 1
+                h_keep = ctl[CTL_H]
+                rc = integrate(x, u, p, t, pb, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+                if t > pa:
+                    keep_step_after_split(ctl, h_keep)  # noqa: F821
+                worst = _account(rc, worst, x, x_rest, clock)
+            for q in range(kk + 1, k):  # their records are of the trajectory without these events
+                snap_i[q % n_snap, SN_VALID] = 0
+            clock[CK_REPLAYED_TICKS] += k - kk
+        if j > tail:
+            for q in range(tail, j):  # the late events, consumed
                 slot = q % n_ring
                 t_recv = ev_ns[slot]
                 clock[CK_EV_LATE] += 1
-                clock[CK_EV_REPLAYED] += 1
+                if kk < k:  # in the replay: at its receive instant, or at the replay's start if older
+                    if t_recv >= origin + kk * period:
+                        clock[CK_EV_REPLAYED] += 1
+                else:  # no tick of it on record: at this tick's start
+                    u[ev_idx[slot]] = ev_val[slot]
                 if start - t_recv > clock[CK_EV_LATE_MAX]:
                     clock[CK_EV_LATE_MAX] = start - t_recv
                 if watched[ev_idx[slot]] != 0:  # arrived now: the watchdog is fed with this tick's start
@@ -238,16 +276,24 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
             for i in range(n_in):
                 if watched[i] != 0:
                     u[i] = safe[i]
-        # the state this tick starts from, for its replay (above) in the next one
+        # the state this tick starts from, for a replay (above) in one of the next REPLAY_TICKS
+        r = k % n_snap
         for i in range(n_x):
-            snap[0, i] = x[i]
+            snap[r, 0, i] = x[i]
         for i in range(n_in):
-            snap[1, i] = u[i]
+            snap[r, 1, i] = u[i]
         for i in range(n_ctl):
-            snap[2, i] = ctl[i]
-        snap_i[SN_K] = k
-        snap_i[SN_FIRST] = tail
-        snap_i[SN_VALID] = 1
+            snap[r, 2, i] = ctl[i]
+        for a in range(n_x):
+            snap[r, 3 + 2 * n_x, a] = piv[a]
+            for b in range(n_x):
+                snap[r, 3 + a, b] = jac[a, b]
+                snap[r, 3 + n_x + a, b] = lu[a, b]
+            for b in range(n_work):
+                snap[r, 4 + 2 * n_x + b, a] = work[b, a]
+        snap_i[r, SN_K] = k
+        snap_i[r, SN_FIRST] = tail
+        snap_i[r, SN_VALID] = 1
         t = ta
         while tail < head:
             slot = tail % n_ring
