@@ -325,7 +325,7 @@ class CanBridge:
 
         ``row`` of ``transmitter`` must describe the frame already
         (:func:`.compiled.describe`). While the bus is up and is a socket the
-        loop can write (SocketCAN, ``udp_loopback``), the loop sends it at the
+        loop can write (``udp_loopback``: :func:`.compiled.raw_endpoint`), the loop sends it at the
         end of every tick it is due and this endpoint only keeps its flags
         (Fault, Stale) and counts; elsewhere, and while the instance is
         marked down, the frame goes the Python way (its E2E counter goes on).

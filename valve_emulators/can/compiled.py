@@ -12,9 +12,13 @@ loop packs and sends it at the end of the tick it describes.
 Python path): big-endian, float or multiplexed signals, more than
 :data:`~valve_emulators.stepper.transmit.SIGNALS` signals, an E2E profile
 with its own CRC. :func:`raw_endpoint` gives the socket, packet template and
-addresses for a bus: SocketCAN (a ``struct can_frame`` written to its raw
-socket) and ``udp_loopback`` (:meth:`.udp.LoopbackUdpBus.raw_endpoint`);
-other buses (python-can's virtual bus: a queue, not a socket) have none.
+addresses for a bus: ``udp_loopback`` (:meth:`.udp.LoopbackUdpBus.raw_endpoint`).
+Other buses have none: python-can's virtual bus is a queue, not a socket;
+on SocketCAN the kernel's broadcast manager keeps the cycle (a raw
+``struct can_frame`` written by the loop lost the cycle in the one-CPU
+guest under a 10x command flood: status at 0.6 of its nominal rate, where
+the broadcast manager holds it, ``test_can_socketcan.py``), so there the
+output thread updates the manager's frames as before.
 
 (The stepper's transmit module, hence numba, is imported only where a row
 is written: a bridge process without a runtime never loads it.)
@@ -22,7 +26,6 @@ is written: a bridge process without a runtime never loads it.)
 
 from __future__ import annotations
 
-import struct
 from typing import TYPE_CHECKING, Any
 
 import can
@@ -34,10 +37,6 @@ from .udp import LoopbackUdpBus
 
 if TYPE_CHECKING:
     from ..stepper.transmit import Transmitter
-
-CAN_EFF_FLAG = 0x80000000
-_CAN_FRAME = struct.Struct("=IB3x8s")  # struct can_frame: id, len, pad, res0, len8_dlc, data
-
 
 class RawEndpoint:
     """Where the loop sends one frame: a socket, a packet with the frame bytes at ``data_offset``, addresses."""
@@ -74,11 +73,6 @@ def raw_endpoint(bus: can.BusABC, frame: FrameConfig) -> RawEndpoint | None:
     if isinstance(bus, LoopbackUdpBus):
         fd, packet, offset, addresses = bus.raw_endpoint(frame.frame_id, frame.is_extended, frame.message.length)
         return RawEndpoint(fd, packet, offset, addresses)
-    sock = getattr(bus, "socket", None)
-    if type(bus).__name__ == "SocketcanBus" and sock is not None and not getattr(bus, "fd", False):
-        can_id = frame.frame_id | (CAN_EFF_FLAG if frame.is_extended else 0)
-        packet = _CAN_FRAME.pack(can_id, frame.message.length, bytes(8))
-        return RawEndpoint(sock.fileno(), packet, 8, [])
     return None
 
 

@@ -71,8 +71,8 @@ def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime, *,
 
     With ``from_loop`` every frame the compiled loop can pack
     (:func:`.compiled.unsupported`) is sent by the real-time loop itself at
-    the end of the tick it describes, wherever the bus is a socket
-    (SocketCAN, ``udp_loopback``); the sink then only keeps the endpoint's
+    the end of the tick it describes, where the bus is a socket the loop can
+    write (``udp_loopback``); the sink then only keeps the endpoint's
     view (flags, Stale, counts). Elsewhere the sink sends it.
 
     Returns warnings (a status cycle that is not a whole number of ticks

@@ -164,7 +164,7 @@ class ValveNode(Node):
         self.declare_parameter("can_status_from_loop", True, ParameterDescriptor(
             type=ParameterType.PARAMETER_BOOL, read_only=True, description=(
                 "status frames packed and sent by the real-time loop at the end of the tick they describe "
-                "(SocketCAN, udp_loopback; docs/can.md); false: by the output thread (set at start only)")))
+                "(udp_loopback; docs/can.md); false, and on other buses: by the output thread (set at start only)")))
         overrides = {}
         for pname, par in defaults.parameters.items():
             full = f"{PHYSICS}.{pname}"
