@@ -25,10 +25,10 @@ CONFIG = load()
 FRAMES = [(inst.namespace, f) for inst in CONFIG.instances for f in inst.statuses]
 
 
-def _row(frame, initial=None):
+def _row(frame):
     t = tx.Transmitter(rows=1)
     topics = [s.topic for s in frame.signals]
-    compiled.describe(t, 0, frame, {topic: i for i, topic in enumerate(topics)}, initial or {})
+    compiled.describe(t, 0, frame, {topic: i for i, topic in enumerate(topics)})
     t.ints[0, tx.TI_EVERY] = 1
     return t, topics
 
@@ -73,9 +73,8 @@ def test_a_frame_the_loop_sends_reaches_another_bus_and_decodes():
         t.ints[0, tx.TI_EVERY] = 2
         t.arm(0, counter=5)
         y = np.array([0.004, 3.0e5, -1.25][:len(topics)])
-        ts = np.zeros(2, dtype=np.int64)
         for k in range(1, 9):  # due at once (a new grid), then at grid indices 2, 4, 6, 8 only
-            tx.transmit(t.ints, t.sigs, t.data, k, y, ts)
+            tx.transmit(t.ints, t.sigs, t.data, k, y)
         assert int(t.ints[0, tx.TI_SENT]) == 5 and int(t.ints[0, tx.TI_ERRORS]) == 0
         assert int(t.ints[0, tx.TI_LAST_K]) == 8
         dec = FrameDecoder(frame)
@@ -90,7 +89,7 @@ def test_a_frame_the_loop_sends_reaches_another_bus_and_decodes():
             spec = next(s for s in frame.signals if s.topic == topic)
             assert math.isclose(got[-1][1][topic], value, abs_tol=spec.scale / 2 + 1e-12)
         assert t.disarm(0) == 10
-        tx.transmit(t.ints, t.sigs, t.data, 10, y, ts)
+        tx.transmit(t.ints, t.sigs, t.data, 10, y)
         assert int(t.ints[0, tx.TI_SENT]) == 5  # disarmed: nothing more
     finally:
         sender.shutdown()

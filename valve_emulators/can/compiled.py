@@ -76,8 +76,7 @@ def raw_endpoint(bus: can.BusABC, frame: FrameConfig) -> RawEndpoint | None:
     return None
 
 
-def describe(transmitter: Transmitter, row: int, frame: FrameConfig, output_index: dict[str, int],
-             initial: dict[str, float]) -> None:
+def describe(transmitter: Transmitter, row: int, frame: FrameConfig, output_index: dict[str, int]) -> None:
     """Fill ``row`` with what the loop packs for ``frame``: signals, counter patterns, CRC (see :func:`unsupported`)."""
     from ..stepper import transmit as tx
 
@@ -94,12 +93,11 @@ def describe(transmitter: Transmitter, row: int, frame: FrameConfig, output_inde
         sigs[row, s, tx.TF_OUTPUT] = output_index[spec.topic]
         sigs[row, s, tx.TF_START] = sig.start
         sigs[row, s, tx.TF_LENGTH] = sig.length
-        sigs[row, s, tx.TF_SIGNED] = 1.0 if sig.is_signed else 0.0
         sigs[row, s, tx.TF_SCALE] = float(sig.scale)
         sigs[row, s, tx.TF_OFFSET] = float(sig.offset)
         sigs[row, s, tx.TF_MIN] = spec.minimum
         sigs[row, s, tx.TF_MAX] = spec.maximum
-        sigs[row, s, tx.TF_LAST] = spec.clip(initial.get(spec.topic, 0.0))
+        sigs[row, s, tx.TF_LAST] = spec.clip(0.0)  # (the Python encoder's value before the first output)
     ints[row, tx.TI_SIGNALS] = len(specs)
     ints[row, tx.TI_LENGTH] = message.length
     ints[row, tx.TI_MODULO] = profile.counter_modulo
@@ -119,9 +117,9 @@ def bind(transmitter: Transmitter, row: int, endpoint: RawEndpoint) -> None:
     from ..stepper import transmit as tx
 
     ints, data = transmitter.ints, transmitter.data
-    if len(endpoint.packet) > tx.PACKET or len(endpoint.addresses) > 2 or any(
+    if len(endpoint.packet) > tx.PACKET or not 1 <= len(endpoint.addresses) <= 2 or any(
             len(a) > tx.ADDRESS for a in endpoint.addresses):
-        raise ValueError("packet or socket address larger than the loop's template")
+        raise ValueError("packet or socket addresses beyond the loop's template (one or two addresses)")
     data[row, tx.TB_PACKET:tx.TB_PACKET + tx.PACKET] = 0
     data[row, tx.TB_PACKET:tx.TB_PACKET + len(endpoint.packet)] = list(endpoint.packet)
     for a, address in enumerate(endpoint.addresses):

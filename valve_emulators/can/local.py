@@ -99,7 +99,7 @@ def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime, *,
         runtime.add_sink(1.0 / frame.cycle_s, sink, f"CAN {frame.name}")
         if from_loop and compiled.unsupported(frame) is None:
             row = runtime.add_frame(1.0 / frame.cycle_s)
-            compiled.describe(runtime.transmitter, row, frame, dict((t, i) for i, t in index), {})
+            compiled.describe(runtime.transmitter, row, frame, dict((t, i) for i, t in index))
             bridge.send_from_loop(namespace, frame.name, runtime.transmitter, row)
     return warnings
 

@@ -331,7 +331,7 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
         otime[oslot] = tb
         clock[CK_OUT_SEQ] = seq + 1
         if behind == 0 and tx_ints.shape[0] > 0:  # frames due at this tick end leave now (a catch-up: at its last)
-            transmit(tx_ints, tx_sigs, tx_data, k + 1, obuf[oslot], ts)
+            transmit(tx_ints, tx_sigs, tx_data, k + 1, obuf[oslot])
         clock[CK_K] = k + 1
         clock[CK_TICKS] += 1
         done = monotonic_ns(ts)

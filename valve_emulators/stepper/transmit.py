@@ -3,7 +3,7 @@
 A :class:`Transmitter` holds up to :data:`ROWS` cyclic frames. After a tick
 ends on time, :func:`transmit` (called by :func:`.realtime.rt_chunk`, no GIL)
 packs every armed frame that is due -- one each ``every`` ticks -- from that
-tick's outputs and sends it on a socket with ``sendto``/``send``
+tick's outputs and sends it on a socket with ``sendto``
 (``MSG_DONTWAIT``: the loop never blocks on the network):
 
 * signals: little-endian integer bit fields, ``raw = rint((clip(y) - offset) / scale)``
@@ -13,9 +13,8 @@ tick's outputs and sends it on a socket with ``sendto``/``send``
 * the flag bits (Fault, Stale) as a mask written by Python;
 * an E2E counter from a table of bit patterns (one per counter value) and a
   table-driven CRC-8 over a data ID and every byte but the CRC byte;
-* the frame bytes into a packet template at ``data_offset`` (a SocketCAN
-  ``struct can_frame``, a ``udp_loopback`` datagram), sent to each of up to
-  two socket addresses (none: ``send`` on a connected/raw socket).
+* the frame bytes into a packet template at ``data_offset`` (a
+  ``udp_loopback`` datagram), sent to each of one or two socket addresses.
 
 What the frame means -- which DBC signals, which profile, which socket --
 is built in Python by :mod:`valve_emulators.can.compiled`, which also checks
@@ -32,7 +31,7 @@ import numpy as np
 from numba import types
 
 from ..jit import njit
-from .clock import _data_pointer, monotonic_ns
+from .clock import _data_pointer
 
 ROWS = 4  # frames per runtime
 SIGNALS = 16  # signals per frame
@@ -52,33 +51,31 @@ TI_FLAGS = 6  # Python: flag bits ORed into every frame (raw word)
 TI_COUNTER_MASK = 7  # the counter's bits in the raw word
 TI_SENT = 8  # frames sent, cumulative
 TI_ERRORS = 9  # failed sends, cumulative
-TI_LAST_NS = 10  # CLOCK_MONOTONIC ns of the newest send
-TI_LAST_K = 11  # grid index of the tick end whose outputs the newest frame carried
-TI_FD = 12  # the socket
-TI_SIGNALS = 13  # signals in use
-TI_LENGTH = 14  # data bytes (<= 8)
-TI_CRC_INDEX = 15  # byte of the CRC (-1: none)
-TI_CRC_INIT = 16
-TI_CRC_XOR = 17
-TI_ID_LENGTH = 18  # bytes of data ID before the data in the CRC
-TI_PACKET_LENGTH = 19
-TI_DATA_OFFSET = 20  # where the frame bytes go in the packet
-TI_ADDRESSES = 21  # 0, 1 or 2
-TI_ADDRESS_LENGTH = 22
-TI_PATTERN = 24  # .. + PATTERNS: the counter's bits for each value
+TI_LAST_K = 10  # grid index of the tick end whose outputs the newest frame carried
+TI_FD = 11  # the socket
+TI_SIGNALS = 12  # signals in use
+TI_LENGTH = 13  # data bytes (<= 8)
+TI_CRC_INDEX = 14  # byte of the CRC (-1: none)
+TI_CRC_INIT = 15
+TI_CRC_XOR = 16
+TI_ID_LENGTH = 17  # bytes of data ID before the data in the CRC
+TI_PACKET_LENGTH = 18
+TI_DATA_OFFSET = 19  # where the frame bytes go in the packet
+TI_ADDRESSES = 20  # 1 or 2
+TI_ADDRESS_LENGTH = 21
+TI_PATTERN = 22  # .. + PATTERNS: the counter's bits for each value
 TI_SIZE = TI_PATTERN + PATTERNS
 
 # float64 ``sigs[row, signal, :]``
 TF_OUTPUT = 0  # index into the outputs
 TF_START = 1  # bit
 TF_LENGTH = 2  # bits
-TF_SIGNED = 3
-TF_SCALE = 4
-TF_OFFSET = 5
-TF_MIN = 6
-TF_MAX = 7
-TF_LAST = 8  # the value sent last (kept for a non-finite output)
-TF_SIZE = 9
+TF_SCALE = 3
+TF_OFFSET = 4
+TF_MIN = 5
+TF_MAX = 6
+TF_LAST = 7  # the value sent last (kept for a non-finite output)
+TF_SIZE = 8
 
 # uint8 ``data[row, :]``
 TB_CRC_TABLE = 0  # 256 bytes
@@ -87,7 +84,6 @@ TB_PACKET = 264  # PACKET bytes
 TB_ADDRESS = TB_PACKET + PACKET  # 2 x ADDRESS bytes
 TB_SIZE = TB_ADDRESS + 2 * ADDRESS
 
-_send = types.ExternalFunction("send", types.intp(types.int32, types.voidptr, types.uintp, types.int32))
 _sendto = types.ExternalFunction(
     "sendto", types.intp(types.int32, types.voidptr, types.uintp, types.int32, types.voidptr, types.uint32))
 
@@ -128,7 +124,7 @@ def pack(ints, sigs, data, row, y):  # pragma: no cover - compiled
 
 
 @njit
-def transmit(ints, sigs, data, k, y, ts):  # pragma: no cover - compiled
+def transmit(ints, sigs, data, k, y):  # pragma: no cover - compiled
     """Send every armed frame due at grid index ``k`` (the end of the tick whose outputs are ``y``)."""
     for row in range(ints.shape[0]):
         ints[row, TI_BUSY] = 1
@@ -140,10 +136,7 @@ def transmit(ints, sigs, data, k, y, ts):  # pragma: no cover - compiled
             fd = np.int32(ints[row, TI_FD])
             ok = True
             packet = data[row, TB_PACKET:TB_PACKET + PACKET]
-            n_addr = ints[row, TI_ADDRESSES]
-            if n_addr == 0:
-                ok = _send(fd, _data_pointer(packet), length, MSG_DONTWAIT) == length
-            for a in range(n_addr):
+            for a in range(ints[row, TI_ADDRESSES]):
                 addr = data[row, TB_ADDRESS + a * ADDRESS:TB_ADDRESS + (a + 1) * ADDRESS]
                 if _sendto(fd, _data_pointer(packet), length, MSG_DONTWAIT, _data_pointer(addr),
                            np.uint32(ints[row, TI_ADDRESS_LENGTH])) != length:
@@ -153,7 +146,6 @@ def transmit(ints, sigs, data, k, y, ts):  # pragma: no cover - compiled
             else:
                 ints[row, TI_ERRORS] += 1
             ints[row, TI_LAST_K] = k
-            ints[row, TI_LAST_NS] = monotonic_ns(ts)
         ints[row, TI_BUSY] = 0
 
 
