@@ -85,6 +85,32 @@ def test_ecu_frames_carry_an_incrementing_counter_and_a_valid_crc():
     assert all(f.arbitration_id == 0x180 and not f.is_extended_id for f in frames)
 
 
+def test_a_recording_ecu_on_udp_loopback_records_each_command_at_the_instant_its_valve_stamps_it():
+    """What ``demo --check`` places the commands at: the stamp the valve's endpoint gets, not the send call's."""
+    import time
+
+    from valve_emulators.can.udp import LoopbackUdpBus
+
+    channel = f"ecu_stamps_{time.time_ns() % 10**9}"
+    config = load()
+    inst = config.instance("/epva")  # an extended ID
+    tx = LoopbackUdpBus(channel)
+    valve = LoopbackUdpBus(channel, can_filters=[{"can_id": inst.command.frame_id, "can_mask": 0x1FFFFFFF,
+                                                  "extended": inst.command.is_extended}])
+    try:
+        ecu = EcuEmulator(tx, config, namespaces=[inst.namespace], record=True)
+        for _ in range(10):
+            ecu.send_once(inst.namespace)
+        recorded = list(ecu.sent_log[inst.namespace])
+        ecu.close()
+        got = [valve.recv(1.0) for _ in recorded]
+    finally:
+        tx.shutdown()
+        valve.shutdown()
+    assert [bytes(m.data) for m in got] == [data for _, data in recorded]
+    assert [m.timestamp for m in got] == pytest.approx([t for t, _ in recorded], abs=1e-6)
+
+
 @pytest.mark.parametrize("valve", sorted(VALVES))
 def test_the_bench_step_of_every_valve_is_visible_in_its_status(valve):
     """The bench measures latency to the first changed status frame and subtracts the model's own

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 import time
 
 import can
@@ -105,6 +106,71 @@ def test_receive_timestamps_are_the_kernels_wall_clock_at_arrival():
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+class _BusyThread:
+    """A thread busy in Python (as an ECU's other threads are): a GIL released by a send is slow to come back."""
+
+    def __enter__(self) -> _BusyThread:
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+        return self
+
+    def _spin(self) -> None:
+        n = 0
+        while not self._stop.is_set():
+            n += 1
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+@pytest.mark.parametrize("extended", [False, True])
+def test_a_frame_has_one_instant_for_exact_filters_and_for_none_while_the_sender_is_busy(extended):
+    """candump's view (no filters: the all group) and a valve's (its ID's group) stamp a frame alike.
+
+    Two ``sendto`` calls, the GIL released between them, put the switch
+    interval (5 ms) between the two datagrams here.
+    """
+    can_id = 0x0CEF9000 if extended else 0x181
+    tx, rx_one, rx_all = _bus(), _bus(can_filters=_only(can_id, extended)), _bus()
+    try:
+        with _BusyThread():
+            for i in range(30):
+                tx.send(can.Message(arbitration_id=can_id, data=bytes([i]), is_extended_id=extended))
+        one, every = _drain(rx_one), _drain(rx_all)
+        assert [bytes(m.data) for m in one] == [bytes(m.data) for m in every] == [bytes([i]) for i in range(30)]
+        gaps = [abs(a.timestamp - b.timestamp) for a, b in zip(one, every)]
+        assert max(gaps) < 1e-3, f"{max(gaps) * 1e3:.2f} ms between the two receivers' stamps of one frame"
+    finally:
+        for b in (tx, rx_one, rx_all):
+            b.shutdown()
+
+
+def test_with_stamp_sent_the_senders_last_timestamp_is_the_receivers_stamp():
+    tx, rx = _bus(stamp_sent=True), _bus(can_filters=_only(0x183) + _only(0x0CEF9001, extended=True))
+    plain = _bus()
+    try:
+        mine = []
+        with _BusyThread():
+            for i in range(20):
+                extended = bool(i % 2)
+                tx.send(can.Message(arbitration_id=0x0CEF9001 if extended else 0x183, data=bytes([i]),
+                                    is_extended_id=extended))
+                mine.append(tx.last_timestamp)
+        got = _drain(rx)
+        assert [bytes(m.data) for m in got] == [bytes([i]) for i in range(20)]
+        assert [m.timestamp for m in got] == pytest.approx(mine, abs=1e-6)
+        before = time.time()
+        plain.send(can.Message(arbitration_id=0x183, data=b"p", is_extended_id=False))
+        assert before <= plain.last_timestamp <= _drain(rx)[0].timestamp  # without: the instant before the send
+        tx.stamp_sent = False
+        assert not tx.stamp_sent
+    finally:
+        for b in (tx, rx, plain):
+            b.shutdown()
 
 
 def test_frames_cross_processes_and_the_interface_is_registered_with_python_can():

@@ -155,9 +155,14 @@ class EcuEmulator:
             self.history[inst.namespace] = []
         self.bus_errors = 0
         self.send_errors = 0
-        #: with ``record``: per instance, every command frame sent as (wall time just before the send, bytes)
-        #: and every valid status frame as (bus timestamp, values); :meth:`clear_records` starts afresh
+        #: with ``record``: per instance, every command frame sent as (its bus instant, bytes) and every valid
+        #: status frame as (bus timestamp, values); :meth:`clear_records` starts afresh. A command's bus
+        #: instant is the bus's own stamp of it where the bus has one (the in-process bus; ``udp_loopback``
+        #: with ``stamp_sent``: the kernel's receive stamp, what the valve's endpoint sees), else the wall
+        #: time just before the send (SocketCAN), which a preempted thread puts early
         self.record = record
+        if record and hasattr(bus, "stamp_sent"):
+            bus.stamp_sent = True
         self.sent_log: dict[str, list[tuple[float, bytes]]] = {ns: [] for ns in self.encoders}
         self.status_log: dict[str, list[tuple[float, dict[str, float]]]] = {ns: [] for ns in self.encoders}
         self._scripts: dict[str, Callable[[float], Mapping[str, float]]] = {}
@@ -216,7 +221,7 @@ class EcuEmulator:
         ns = self._ns(namespace)
         t = time.time()
         self.bus.send(msg)
-        if self.record:  # the bus's own timestamp of the frame where it has one (the in-process bus)
+        if self.record:  # the bus's own timestamp of the frame where it has one (see ``sent_log``)
             self.sent_log[ns].append((getattr(self.bus, "last_timestamp", 0.0) or t, bytes(msg.data)))
         self.stats[ns].commands_sent += 1
         return msg

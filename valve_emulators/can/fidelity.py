@@ -1,12 +1,13 @@
 """Does the rig emulate the offline physics? Recorded CAN traffic against ``simulate``.
 
-An ECU emulator with ``record=True`` keeps every command frame it sent (the
-instant just before the send: what the valve's endpoint timestamps on
-receive, within microseconds) and every status frame it received (its bus
-timestamp and values). :func:`compare` decodes the command frames exactly as
+An ECU emulator with ``record=True`` keeps every command frame it sent (at
+the instant the valve's endpoint stamps it on receive where the bus tells:
+the in-process bus, ``udp_loopback``; on SocketCAN the instant just before
+the send) and every status frame it received (its bus timestamp and
+values). :func:`compare` decodes the command frames exactly as
 the valve did (DBC scaling, so the same quantised values), replays them
 through the very stepper the valve runs (:func:`valve_emulators.simulate.simulate`,
-each command placed at its send instant, held until the next, on the
+each command placed at its recorded instant, held until the next, on the
 valve's own tick grid), and compares every status frame with the offline
 output of the newest tick that had ended when the frame went out, quantised
 by the same DBC signal.
@@ -91,7 +92,7 @@ def model_responses(inst: InstanceConfig, model: ValveModel, rate_hz: float, sen
                     t_commands: list[float], hold_ticks: int | None = None) -> np.ndarray:
     """Per command instant in ``t_commands``: the model's own response to the commands ``sent``, offline.
 
-    ``simulate`` of every recorded command frame (each at its send instant,
+    ``simulate`` of every recorded command frame (each at its recorded instant,
     as :func:`compare`); for each instant, the seconds until the end of the
     first tick after which the status frame's quantised signals differ from
     what they were at that instant and stay different for ``hold_ticks``

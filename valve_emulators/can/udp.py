@@ -20,7 +20,19 @@ How it keeps SocketCAN's properties:
   masked filter, joins the channel's *all* group, to which every frame is also
   sent; python-can then applies the filters exactly.
 * **Receive timestamps from the kernel** (``SO_TIMESTAMPNS``, wall clock, as
-  SocketCAN's), not from the reading thread.
+  SocketCAN's), not from the reading thread; **one instant per frame**: its
+  two datagrams (its ID's group, the all group) leave in one ``sendmmsg``
+  call made with the GIL held, so a bus with exact filters and one without
+  (``candump``'s view) stamp the same frame alike. (Two ``sendto`` calls
+  release the GIL between them; a busy Python thread in the sender's process
+  then held the second datagram back by the interpreter's 5 ms switch
+  interval.)
+* **The sender can know when its frame was on the bus** (``stamp_sent``):
+  ``last_timestamp`` is then the kernel's receive stamp of the frame just
+  sent, the instant every receiver stamps, read back from a socket of the
+  sender's own; the instant before the send is off by however long the
+  sending thread was preempted (p99 0.3 ms, at most 1 ms in the six-valve
+  rig on two cores).
 * **It never leaves the machine**: loopback interface, TTL 0.
 
 The channel is a name (``vcan0`` by default, as the rig files say): it picks
@@ -32,10 +44,13 @@ the frames then report.
 
 from __future__ import annotations
 
+import ctypes
+import errno
 import os
 import select
 import socket
 import struct
+import threading
 import time
 import zlib
 from typing import Any
@@ -103,16 +118,168 @@ def _sockaddr_in(address: str, port: int) -> bytes:
     return struct.pack("=H", socket.AF_INET) + struct.pack("!H", port) + socket.inet_aton(address) + bytes(8)
 
 
+MSG_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0x40)
+_PACKET_MAX = 128  # bytes of a datagram buffer (header and up to 64 data bytes)
+_CONTROL = 64  # bytes of ancillary data (one SCM_TIMESTAMPNS)
+_CMSG = struct.Struct("@Nii")  # struct cmsghdr: length, level, type (the data follows, aligned)
+
+
+class _Iovec(ctypes.Structure):
+    _fields_ = [("base", ctypes.c_void_p), ("length", ctypes.c_size_t)]
+
+
+class _Msghdr(ctypes.Structure):
+    _fields_ = [("name", ctypes.c_void_p), ("namelen", ctypes.c_uint32), ("iov", ctypes.POINTER(_Iovec)),
+                ("iovlen", ctypes.c_size_t), ("control", ctypes.c_void_p), ("controllen", ctypes.c_size_t),
+                ("flags", ctypes.c_int)]
+
+
+class _Mmsghdr(ctypes.Structure):
+    _fields_ = [("hdr", _Msghdr), ("length", ctypes.c_uint)]
+
+
+def _libc() -> Any:
+    """libc's ``sendmmsg`` and ``recvmsg`` called *with the GIL held* (``PyDLL``), or None where there are none.
+
+    A non-blocking call of a few microseconds needs no GIL release; releasing
+    it costs the caller up to the switch interval to get it back when
+    another thread of its process is busy in Python.
+    """
+    try:
+        lib = ctypes.PyDLL(None, use_errno=True)
+        send, recv = lib.sendmmsg, lib.recvmsg
+    except (OSError, AttributeError):
+        return None
+    send.argtypes = [ctypes.c_int, ctypes.POINTER(_Mmsghdr), ctypes.c_uint, ctypes.c_int]
+    send.restype = ctypes.c_int
+    recv.argtypes = [ctypes.c_int, ctypes.POINTER(_Msghdr), ctypes.c_int]
+    recv.restype = ctypes.c_ssize_t
+    return lib
+
+
+_LIBC = _libc() if os.name == "posix" else None
+
+
+class _FrameSender:
+    """Both datagrams of a frame (its ID's group, the all group) in one non-blocking ``sendmmsg``, GIL held.
+
+    :meth:`send` returns how many of the two it sent: fewer where it cannot
+    (no ``sendmmsg``, a full socket buffer), and the caller sends the rest
+    the slow way.
+    """
+
+    def __init__(self, fd: int, port: int) -> None:
+        self._fd = fd
+        self._port = port
+        self._buffer = ctypes.create_string_buffer(_PACKET_MAX)
+        self._iov = _Iovec(ctypes.addressof(self._buffer), 0)
+        self._msgs = (_Mmsghdr * 2)()
+        self._all = ctypes.create_string_buffer(_sockaddr_in(group_address(_ALL_KEY), port), 16)
+        self._names: dict[int, Any] = {}
+        self._lock = threading.Lock()
+        for m in self._msgs:
+            m.hdr.iov = ctypes.pointer(self._iov)
+            m.hdr.iovlen = 1
+            m.hdr.namelen = 16
+        self._msgs[1].hdr.name = ctypes.addressof(self._all)
+
+    def send(self, packet: bytes, key: int) -> int:
+        if _LIBC is None or len(packet) > _PACKET_MAX:
+            return 0
+        name = self._names.get(key)
+        if name is None:
+            name = self._names[key] = ctypes.create_string_buffer(_sockaddr_in(group_address(key), self._port), 16)
+        with self._lock:
+            ctypes.memmove(self._buffer, packet, len(packet))
+            self._iov.length = len(packet)
+            self._msgs[0].hdr.name = ctypes.addressof(name)
+            sent = _LIBC.sendmmsg(self._fd, self._msgs, 2, MSG_DONTWAIT)
+        if sent >= 0:
+            return sent
+        code = ctypes.get_errno()
+        if code not in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ENOBUFS):
+            raise OSError(code, os.strerror(code))
+        return 0
+
+
+class _SentStamps:
+    """The kernel's receive stamp of each frame a bus sends, read back from a socket of its own.
+
+    The socket joins the group of every ID the bus sends (on its first send)
+    and gets its datagrams as every receiver does, stamped alike; on
+    loopback they are queued before ``sendmmsg`` returns, so one
+    non-blocking ``recvmsg`` (GIL held) right after the send finds them.
+    """
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if hasattr(socket, "SO_REUSEPORT"):
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            self.sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            self.sock.bind(("", port))
+            self.sock.setblocking(False)
+        except OSError:
+            self.sock.close()
+            raise
+        self._joined: set[int] = set()
+        self._buffer = ctypes.create_string_buffer(_PACKET_MAX)
+        self._control = ctypes.create_string_buffer(_CONTROL)
+        self._iov = _Iovec(ctypes.addressof(self._buffer), _PACKET_MAX)
+        self._msg = _Msghdr()
+        self._msg.iov = ctypes.pointer(self._iov)
+        self._msg.iovlen = 1
+
+    def join(self, key: int) -> None:
+        if key not in self._joined:
+            self.sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+                                 socket.inet_aton(group_address(key)) + socket.inet_aton(LOOPBACK))
+            self._joined.add(key)
+
+    def stamp(self, packet: bytes) -> float | None:
+        """The receive stamp of ``packet`` (this bus's datagram just sent), None if it is not (yet) there.
+
+        Datagrams before it (of frames whose stamp nobody read, or of another
+        sender on the same ID) are dropped on the way.
+        """
+        if _LIBC is None:
+            return None
+        fd, msg = self.sock.fileno(), self._msg
+        for _ in range(256):
+            msg.control = ctypes.addressof(self._control)
+            msg.controllen = _CONTROL
+            msg.flags = 0
+            n = _LIBC.recvmsg(fd, ctypes.byref(msg), MSG_DONTWAIT)
+            if n < 0:
+                return None
+            if n != len(packet) or self._buffer.raw[:n] != packet:
+                continue
+            if msg.controllen >= _CMSG.size + _TIMESPEC.size:
+                _length, level, kind = _CMSG.unpack_from(self._control.raw)
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                    seconds, nanoseconds = _TIMESPEC.unpack_from(self._control.raw, _CMSG.size)
+                    return seconds + nanoseconds * 1e-9
+            return None
+        return None
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 class LoopbackUdpBus(can.BusABC):
     """A python-can bus whose frames are UDP multicast datagrams on this host (see the module docstring).
 
     ``channel``: the bus name (``vcan0``); ``can_filters``: as for any
     python-can bus (exact IDs act in the IP stack); ``receive_own_messages``:
-    as on SocketCAN.
+    as on SocketCAN; ``stamp_sent`` (also settable later, :attr:`stamp_sent`):
+    :attr:`last_timestamp` is the kernel's receive stamp of the frame just sent.
     """
 
     def __init__(self, channel: Any = "vcan0", can_filters: can.typechecking.CanFilters | None = None,
-                 receive_own_messages: bool = False, fd: bool = False, **kwargs: Any) -> None:
+                 receive_own_messages: bool = False, fd: bool = False, stamp_sent: bool = False,
+                 **kwargs: Any) -> None:
         self.channel_info = f"udp_loopback {channel} (multicast on {LOOPBACK}, port {channel_port(str(channel))})"
         self._name = str(channel)
         self._port = channel_port(self._name)
@@ -122,6 +289,7 @@ class LoopbackUdpBus(can.BusABC):
         self._fd = fd
         self._joined: set[int] = set()
         self.last_timestamp = 0.0  # of the newest frame this bus sent
+        self._stamps: _SentStamps | None = None
         self._tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -151,7 +319,29 @@ class LoopbackUdpBus(can.BusABC):
             self._rx.close()
             raise can.CanInitializationError(f"udp_loopback {channel}: {exc}") from exc
         self._ancillary = socket.CMSG_SPACE(_TIMESPEC.size) if self._stamped else 0
+        self._sender = _FrameSender(self._tx.fileno(), self._port)
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+        self.stamp_sent = stamp_sent
+
+    @property
+    def stamp_sent(self) -> bool:
+        """Whether :attr:`last_timestamp` is the kernel's receive stamp of the frame just sent.
+
+        (Else, and where the stamp cannot be read back, the wall-clock instant
+        just before the send.) It costs a socket and one ``recvmsg`` per send.
+        """
+        return self._stamps is not None
+
+    @stamp_sent.setter
+    def stamp_sent(self, on: bool) -> None:
+        if on and self._stamps is None and _LIBC is not None:
+            try:
+                self._stamps = _SentStamps(self._port)
+            except OSError as exc:
+                raise can.CanOperationError(f"udp_loopback {self._name}: stamp_sent: {exc}") from exc
+        elif not on and self._stamps is not None:
+            self._stamps.close()
+            self._stamps = None
 
     # -- filters: group membership ----------------------------------------------------------
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
@@ -184,12 +374,19 @@ class LoopbackUdpBus(can.BusABC):
                  | (_BRS if msg.bitrate_switch else 0) | (_ESI if msg.error_state_indicator else 0))
         packet = _HEADER.pack(_MAGIC, _VERSION, flags, self._tag, self._me, msg.arbitration_id, msg.dlc) + data
         key = group_key(msg.arbitration_id, msg.is_extended_id)
-        self.last_timestamp = time.time()
+        stamps = self._stamps
+        if stamps is not None:
+            stamps.join(key)
+        t = time.time()
         try:
-            self._tx.sendto(packet, (group_address(key), self._port))
-            self._tx.sendto(packet, (group_address(_ALL_KEY), self._port))
+            sent = self._sender.send(packet, key)
+            if sent < 1:
+                self._tx.sendto(packet, (group_address(key), self._port))
+            if sent < 2:
+                self._tx.sendto(packet, (group_address(_ALL_KEY), self._port))
         except OSError as exc:
             raise can.CanOperationError(f"udp_loopback {self._name}: send: {exc}") from exc
+        self.last_timestamp = (stamps.stamp(packet) if stamps is not None else None) or t
 
     def raw_endpoint(self, arbitration_id: int, extended: bool, dlc: int) -> tuple[int, bytes, int, list[bytes]]:
         """``(socket, packet, data offset, addresses)``: how compiled code sends one classic data frame as
@@ -249,6 +446,7 @@ class LoopbackUdpBus(can.BusABC):
 
     def shutdown(self) -> None:
         super().shutdown()
+        self.stamp_sent = False
         for sock in (self._tx, self._rx):
             try:
                 sock.close()
