@@ -32,8 +32,9 @@ rig:
       realtime_priority: 50
   can:
     mapping: can_rig_default.yaml
-    interface: auto      # SocketCAN vcan0 if it exists, else the python-can virtual bus (in-process only:
-                         # demo and bench then host the valve nodes and the ECU in one process)
+    interface: auto      # SocketCAN vcan0 if it exists, else udp_loopback vcan0 (between processes, no kernel
+                         # CAN), else the python-can virtual bus (in-process only: demo and bench then host
+                         # the valve nodes and the ECU in one process)
     channel: vcan0
     path: in_node
   supervisor:

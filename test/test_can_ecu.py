@@ -27,8 +27,9 @@ def test_choose_bus_says_what_it_chose():
     interface, channel, why = choose_bus("vcan0")
     if vcan_available("vcan0"):
         assert (interface, channel) == ("socketcan", "vcan0")
-    else:
-        assert interface == "virtual" and "no SocketCAN vcan0" in why and "modprobe vcan" in why
+    else:  # this host carries udp_loopback (test_can_udp.py), so auto takes it, on the channel asked for
+        assert (interface, channel) == ("udp_loopback", "vcan0") and "no SocketCAN vcan0" in why
+        assert "modprobe vcan" in why
 
 
 @pytest.mark.slow

@@ -40,7 +40,7 @@ def test_demo_runs_every_valve_node_and_writes_csv_and_png(tmp_path, capsys):
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
     # driven over CAN, and it says on which bus
     assert "commands over CAN" in printed and "CAN: " in printed and "its own CAN endpoint" in printed
-    assert ("SocketCAN interface vcan0" in printed) or ("python-can virtual bus" in printed)
+    assert ("SocketCAN interface vcan0" in printed) or ("udp_loopback vcan0" in printed)
 
 
 @pytest.mark.skipif(importlib.util.find_spec("rclpy") is None, reason="needs rclpy")

@@ -116,7 +116,7 @@ class BridgeSetting:
 
 BRIDGE_SETTINGS: dict[str, BridgeSetting] = {
     "interface": BridgeSetting("socketcan", "python-can interface (socketcan, virtual, pcan, kvaser, ...; auto: "
-                               "socketcan if the channel exists, else virtual)"),
+                               "socketcan if the channel exists, else udp_loopback, else virtual)"),
     "channel": BridgeSetting("vcan0", "python-can channel (vcan0, can0, PCAN_USBBUS1, ...)"),
     "mapping_file": BridgeSetting("", "valve instances -> frames (default: config/can_bridge.yaml)"),
     "dbc_file": BridgeSetting("", "DBC file (default: the mapping file's dbc:)"),

@@ -5,7 +5,7 @@ For people without hardware, for the tests and for the demo::
     from valve_emulators.can.ecu import EcuEmulator, choose_bus
     import can
 
-    interface, channel, why = choose_bus()          # vcan0 if present, else virtual
+    interface, channel, why = choose_bus()          # vcan0 if present, else udp_loopback, else virtual
     bus = can.Bus(interface=interface, channel=channel)
     ecu = EcuEmulator(bus)                           # every instance of config/can_bridge.yaml
     ecu.set("/brake_valve", pedal_travel=0.005)
@@ -19,13 +19,16 @@ Where the valves run:
 * SocketCAN (``vcan0``, ``can0``): valve nodes plus ``can_bridge_node`` as
   processes (``valve-emulators up`` with ``can_bridge:`` in the rig file),
   the ECU anywhere on the machine or the bus;
-* python-can ``virtual`` (no kernel CAN): the bus exists in one process
-  only, so the bridge runs in it too, either as the ROS node in a thread
+* ``udp_loopback`` (no kernel CAN, :mod:`.udp`): the same, between the
+  processes of this host;
+* python-can ``virtual``: the bus exists in one process only, so the
+  bridge runs in it too, either as the ROS node in a thread
   (:class:`valve_emulators.nodes.can_bridge_node.BridgeThread`, the valve
   nodes stay processes) or without ROS (:class:`~.local.LocalRig`).
 
-:func:`choose_bus` picks SocketCAN when the channel exists and says which
-was chosen and why. Command defaults are the valve model's input defaults
+:func:`choose_bus` picks SocketCAN when the channel exists, else
+``udp_loopback`` where this host carries it, and says which was chosen
+and why. Command defaults are the valve model's input defaults
 where the valve is registered (e.g. the brake valve's 120 psig supply).
 """
 
@@ -65,13 +68,23 @@ def vcan_available(channel: str = "vcan0") -> bool:
 
 
 def choose_bus(channel: str = "vcan0") -> tuple[str, str, str]:
-    """``(interface, channel, explanation)``: SocketCAN ``channel`` if present, else python-can virtual."""
+    """``(interface, channel, explanation)`` for ``auto``: SocketCAN ``channel`` if present, else
+    ``udp_loopback`` ``channel`` (between the processes of this host, as SocketCAN is) where a frame sent
+    on it comes back, else python-can virtual (one process only)."""
     if vcan_available(channel):
         return "socketcan", channel, f"SocketCAN interface {channel} (real kernel CAN; candump {channel} shows it)"
-    return ("virtual", VIRTUAL_CHANNEL,
-            f"python-can virtual bus '{VIRTUAL_CHANNEL}' (in this process only): no SocketCAN {channel} here. "
-            f"For real frames: sudo modprobe vcan && sudo ip link add dev {channel} type vcan && "
+    hint = (f"For kernel CAN: sudo modprobe vcan && sudo ip link add dev {channel} type vcan && "
             f"sudo ip link set {channel} up")
+    from .udp import loopback_works
+
+    if loopback_works():
+        return ("udp_loopback", channel,
+                f"udp_loopback {channel} (no SocketCAN {channel} here: CAN frames as UDP multicast on this host's "
+                f"loopback, between processes; any python-can program joins with "
+                f"can.Bus(interface='udp_loopback', channel='{channel}')). {hint}")
+    return ("virtual", VIRTUAL_CHANNEL,
+            f"python-can virtual bus '{VIRTUAL_CHANNEL}' (in this process only): no SocketCAN {channel} here, "
+            f"and UDP multicast on the loopback interface does not come back. {hint}")
 
 
 def command_defaults(instance: InstanceConfig) -> dict[str, float]:

@@ -268,6 +268,33 @@ class _SentStamps:
         self.sock.close()
 
 
+_works: bool | None = None
+
+
+def loopback_works(timeout: float = 0.5) -> bool:
+    """Whether this host carries the bus: a frame sent on a probe channel comes back (asked once per process).
+
+    (A host whose loopback interface drops multicast, or whose firewall
+    does, gets False; ``auto`` then falls back to python-can's virtual bus.)
+    """
+    global _works
+    if _works is None:
+        name = f"probe-{os.getpid()}-{os.urandom(4).hex()}"
+        bus = None
+        try:
+            bus = LoopbackUdpBus(name, receive_own_messages=True,
+                                 can_filters=[{"can_id": 0x7FF, "can_mask": STANDARD_MASK, "extended": False}])
+            bus.send(can.Message(arbitration_id=0x7FF, data=b"probe", is_extended_id=False))
+            msg = bus.recv(timeout)
+            _works = msg is not None and bytes(msg.data) == b"probe"
+        except (can.CanError, OSError):
+            _works = False
+        finally:
+            if bus is not None:
+                bus.shutdown()
+    return _works
+
+
 class LoopbackUdpBus(can.BusABC):
     """A python-can bus whose frames are UDP multicast datagrams on this host (see the module docstring).
 

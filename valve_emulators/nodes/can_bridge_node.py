@@ -14,7 +14,7 @@ only those). All CAN logic is
 :class:`valve_emulators.can.bridge.CanBridge`; this node only adapts it.
 
 Parameters: ``interface`` (python-can interface, ``socketcan``; ``auto``:
-SocketCAN if ``channel`` exists, else the in-process ``virtual`` bus), ``channel``
+SocketCAN if ``channel`` exists, else ``udp_loopback``, else the in-process ``virtual`` bus), ``channel``
 (``vcan0``), ``mapping_file`` (default: the shipped file), ``dbc_file``
 (default: the mapping's), ``namespaces`` (only these instances; default
 all), ``fd`` (open the bus CAN FD capable), ``bitrate`` (0: leave the

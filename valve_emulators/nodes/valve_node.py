@@ -80,7 +80,8 @@ _NODE_DEFAULTS = {"internal_publish_rate_hz": 10.0, "realtime_priority": 0.0,
 _CAN_PARAMETERS = {
     # name: (description, default); set at start only
     "can_interface": ("python-can interface of this valve's own CAN endpoint (socketcan, virtual, pcan, "
-                      "kvaser, ...; auto: socketcan if can_channel exists, else virtual); empty: no CAN here", ""),
+                      "kvaser, ...; auto: socketcan if can_channel exists, else udp_loopback, else virtual); "
+                      "empty: no CAN here", ""),
     "can_channel": ("python-can channel (vcan0, can0, PCAN_USBBUS1, ...)", "vcan0"),
     "can_mapping": ("CAN mapping file (which frames this instance uses; default: config/can_bridge.yaml)", ""),
     "can_instance": ("the mapping's instance this node is (its namespace; default: this node's namespace)", ""),

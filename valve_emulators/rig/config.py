@@ -13,7 +13,7 @@
           rate_hz: 1000.0               # optional node settings (rate_hz, publish_rate_hz, input_timeout_s, model)
       can:                              # optional: the rig's CAN bus
         mapping: can_bridge.yaml        # which instance uses which frames
-        interface: auto                 # auto: socketcan if the channel exists, else python-can virtual
+        interface: auto                 # socketcan if the channel exists, else udp_loopback, else virtual
         channel: vcan0
         path: in_node                   # in_node (default): every valve node of the mapping is its own
                                         #   CAN endpoint (frames straight into the model: the HIL path);

@@ -34,16 +34,17 @@ from .config import RigSpec
 from .supervisor import Supervisor, can_bus_of, in_node_namespaces
 
 #: what ``bus=`` (``--bus`` of demo and bench) may say: the rig file's choice (``auto``: SocketCAN
-#: if its channel exists, else python-can's virtual bus) or one of these
+#: if its channel exists, else ``udp_loopback``, else python-can's virtual bus) or one of these
 BUS_CHOICES = ("auto", "socketcan", "udp_loopback", "virtual")
 
 
 def add_bus_option(parser: Any) -> None:
     """``--bus`` (an argparse parser's), as ``demo``, ``bench can`` and ``bench soak`` take it."""
     parser.add_argument("--bus", choices=BUS_CHOICES, default=None,
-                        help="the CAN bus instead of the rig file's (auto: SocketCAN vcan0 if present, else the "
-                        "python-can virtual bus with every node in this process); udp_loopback: every valve node "
-                        "its own process, the frames UDP multicast on this host's loopback (no kernel CAN needed)")
+                        help="the CAN bus instead of the rig file's (auto: SocketCAN vcan0 if present, else "
+                        "udp_loopback, else the python-can virtual bus); udp_loopback: every valve node its "
+                        "own process, the frames UDP multicast on this host's loopback (no kernel CAN needed); "
+                        "virtual: every node in this process")
 
 
 class RigSession:

@@ -85,7 +85,7 @@ class Child:
 
 
 def can_bus_of(rig: RigSpec) -> tuple[str, str, str]:
-    """``(interface, channel, why)`` of the rig's CAN bus (``auto``: SocketCAN if the channel exists)."""
+    """``(interface, channel, why)`` of the rig's CAN bus (``auto``: :func:`~..can.ecu.choose_bus`)."""
     from ..can.bus import UDP_LOOPBACK
     from ..can.ecu import choose_bus
 
@@ -125,7 +125,7 @@ def node_processes(rig: RigSpec) -> tuple[list[NodeProcessSpec], list[str]]:
     With ``can: {path: in_node}`` every valve node of the mapping gets the
     ``can_*`` parameters that make it its own CAN endpoint. That needs a bus
     that crosses processes (SocketCAN, a vendor adapter): on python-can's
-    ``virtual`` bus (``auto`` on a host without the channel) the nodes start
+    ``virtual`` bus (``auto`` on a host with neither the channel nor ``udp_loopback``) the nodes start
     without CAN, and a warning says so (``demo`` and ``bench`` then host the
     valve nodes and their ECU in one process instead: :class:`~.session.RigSession`).
     """
