@@ -86,6 +86,25 @@ def test_ecu_frames_carry_an_incrementing_counter_and_a_valid_crc():
     assert all(f.arbitration_id == 0x180 and not f.is_extended_id for f in frames)
 
 
+def test_a_driven_ecu_never_evaluates_a_script_before_its_start():
+    import time
+
+    import can
+
+    bus = can.Bus(interface="virtual", channel="ecu-script-start-test")
+    seen: list[float] = []
+    try:
+        ecu = EcuEmulator(bus, namespaces=["/servo_valve"])
+        ecu.start()  # its thread reads the clock, then drive() sets t0 after that read
+        for _ in range(20):
+            ecu.drive({"/servo_valve": lambda t: seen.append(t) or {}}, time.monotonic() + 0.003)
+            time.sleep(0.004)
+        ecu.close()
+    finally:
+        bus.shutdown()
+    assert seen and min(seen) >= 0.0
+
+
 def test_a_recording_ecu_on_udp_loopback_records_each_command_at_the_instant_its_valve_stamps_it():
     """What ``demo --check`` places the commands at: the stamp the valve's endpoint gets, not the send call's."""
     import time

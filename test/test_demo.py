@@ -70,8 +70,9 @@ def test_demo_in_process_needs_no_ros(tmp_path, capsys):
 
 @pytest.mark.skipif(importlib.util.find_spec("rclpy") is None, reason="needs rclpy")
 def test_the_rig_emulates_the_offline_physics_on_a_short_run(tmp_path):
-    """demo --check on 8 s of the default rig's brake valves, EHPVs and servo valve: every status frame
-    against `simulate` of the recorded commands.
+    """demo --check on 8 s of the default rig's brake valves, EHPVs and servo valve, in one process on
+    python-can's virtual bus (`--bus virtual`; udp_loopback: the test below): every status frame against
+    `simulate` of the recorded commands.
 
     A guard against the rig emulating different physics (before the real-time work: 17-36 % of a signal's
     range, a valve at half speed), graded at 5 %. The 1 % goal is the benchmark's (`demo --check`, 30 s,
@@ -80,7 +81,8 @@ def test_the_rig_emulates_the_offline_physics_on_a_short_run(tmp_path):
     8 s, whose range is a fifth of the 30 s one; 2.02 % in a CI run with the machine fully loaded)."""
     from valve_emulators import demo
 
-    written = demo.run(["brake_valve", "ehpv", "servo_valve"], tmp_path / "demo", duration=8.0, check_goal=0.05)
+    written = demo.run(["brake_valve", "ehpv", "servo_valve"], tmp_path / "demo", duration=8.0, check_goal=0.05,
+                       bus="virtual")
     report = next(p for p in written if p.name == "demo_check.md").read_text()
     assert "missed" not in report, report
     assert report.count("| met |") == 13, report  # 2 x 2 brake, 2 x 3 EHPV, 3 servo signals
@@ -102,6 +104,13 @@ def test_over_udp_loopback_every_valve_node_is_its_own_process_and_emulates_the_
     assert report.count("| met |") == 7, report  # 2 x 2 brake, 3 EPVA signals
     with pytest.raises(ValueError, match="--bus"):
         demo.run(["brake_valve"], tmp_path / "x", duration=1.0, via="topics", bus="udp_loopback")
+
+
+def test_the_epva_script_before_its_start_is_its_start():
+    """The ECU may evaluate a script a moment before its t0 (it read its clock before ``drive``): the EPVA's
+    test index then wrapped to the last test and sent a stray solenoid pulse."""
+    epva = SCRIPTS["epva"].commands
+    assert epva(-0.0005) == epva(0.0) and epva(0.0)["solenoid_1"] == 0.0
 
 
 def test_the_figure_has_one_labelled_axis_with_a_legend_per_quantity():

@@ -116,7 +116,7 @@ def _epva_commands(t: float) -> dict[str, float]:
     from .validation.epva import Experiment
 
     tests = (1, 2, 3, 5, 6)
-    index = min(int(t // 6.0), len(tests) - 1)
+    index = min(max(0, int(t // 6.0)), len(tests) - 1)
     exp = Experiment.of(tests[index])
     s = t - 6.0 * index - 0.5
     if s < 0.0:
@@ -489,6 +489,8 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
         ecu.start()
         print("waiting for live status frames from every valve ...", flush=True)
         session.wait_live(ecu, 300.0)  # six nodes loading their compiled kernels on two cores
+        # what each valve has held since it came up: where the offline replay starts, settled
+        held = {ns: log[-1:] for ns, log in ecu.records()[0].items()}
         ecu.clear_records()
         t0 = time.monotonic()
         # the ECU evaluates each script as it sends that instance's frame (at its DBC cycle)
@@ -514,9 +516,8 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
                 live.show(t, duration, parts)
             time.sleep(max(0.0, tick - (time.monotonic() - t0 - t)))
         live.end()
-        with ecu._lock:
-            sent = {ns: list(v) for ns, v in ecu.sent_log.items()}
-            statuses = {ns: list(v) for ns, v in ecu.status_log.items()}
+        sent, statuses = ecu.records()
+        sent = {ns: held[ns] + v for ns, v in sent.items()}
         grids = _grids(session, rig)
         t0_wall = time.time() - (time.monotonic() - t0)
         for rec in recs:  # the CSV: every status frame, with the newest command sent before it

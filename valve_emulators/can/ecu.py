@@ -261,6 +261,12 @@ class EcuEmulator:
         frames.sort(key=lambda m: m.timestamp)
         return frames
 
+    def records(self) -> tuple[dict[str, list[tuple[float, bytes]]], dict[str, list[tuple[float, dict[str, float]]]]]:
+        """Copies of (:attr:`sent_log`, :attr:`status_log`), taken at one instant."""
+        with self._lock:
+            return ({ns: list(v) for ns, v in self.sent_log.items()},
+                    {ns: list(v) for ns, v in self.status_log.items()})
+
     def clear_records(self) -> None:
         with self._lock:
             for log in (*self.sent_log.values(), *self.status_log.values()):
@@ -335,7 +341,8 @@ class EcuEmulator:
                 if now >= nxt[k]:
                     script = self._scripts.get(inst.namespace)
                     if script is not None:  # the newest values of this instance's script, as the frame goes out
-                        self.set_values(inst.namespace, script(now - self._scripts_t0))
+                        # (never before its start: ``now`` may have been read before drive() set it)
+                        self.set_values(inst.namespace, script(max(0.0, now - self._scripts_t0)))
                     try:
                         self.send_once(inst.namespace)
                     except (can.CanError, OSError):
