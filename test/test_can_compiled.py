@@ -61,6 +61,40 @@ def test_the_loop_packs_the_python_encoders_bytes(ns, frame):
         assert compiled.frame_bytes(t, 0, columns[i]) == expected, (i, columns[i])
 
 
+def test_a_frame_that_would_leave_late_waits_one_tick_for_fresher_outputs():
+    """``overdue_only`` (the loop finished its tick after the next tick's end): a frame due now waits, once."""
+    ns, frame = next((ns, f) for ns, f in FRAMES if f.is_extended)
+    channel = f"test_compiled_{time.time_ns() % 10**9}"
+    sender = LoopbackUdpBus(channel)
+    receiver = LoopbackUdpBus(channel, can_filters=[{"can_id": frame.frame_id, "can_mask": 0x1FFFFFFF,
+                                                     "extended": True}])
+    try:
+        t, topics = _row(frame)
+        compiled.bind(t, 0, compiled.raw_endpoint(sender, frame))
+        t.ints[0, tx.TI_EVERY] = 2
+        t.arm(0, counter=0)
+        y0, y1 = np.array([0.001, 2.0e5, 0.5][:len(topics)]), np.array([0.002, 2.5e5, 1.0][:len(topics)])
+        assert tx.transmit(t.ints, t.sigs, t.data, 2, y0, False) == 0  # due: sent, next due at 4
+        assert tx.transmit(t.ints, t.sigs, t.data, 4, y0, True) == 1  # due but late: held back
+        assert int(t.ints[0, tx.TI_SENT]) == 1
+        assert tx.transmit(t.ints, t.sigs, t.data, 5, y1, True) == 0  # overdue: the next tick's outputs go
+        assert int(t.ints[0, tx.TI_SENT]) == 2 and int(t.ints[0, tx.TI_LAST_K]) == 5
+        assert int(t.ints[0, tx.TI_NEXT_K]) == 6  # and the cycle keeps its grid
+        dec = FrameDecoder(frame)
+        got = []
+        while (msg := receiver.recv(0.3)) is not None:
+            values, reason = dec.decode(msg.data)
+            assert reason is None
+            got.append(values)
+        assert len(got) == 2
+        spec = next(s for s in frame.signals if s.topic == topics[0])
+        assert math.isclose(got[1][topics[0]], y1[0], abs_tol=spec.scale / 2 + 1e-12)
+    finally:
+        t.disarm(0)
+        sender.shutdown()
+        receiver.shutdown()
+
+
 def test_a_frame_the_loop_sends_reaches_another_bus_and_decodes():
     ns, frame = next((ns, f) for ns, f in FRAMES if f.is_extended)  # the EPVA's 29-bit status
     channel = f"test_compiled_{time.time_ns() % 10**9}"
@@ -74,7 +108,7 @@ def test_a_frame_the_loop_sends_reaches_another_bus_and_decodes():
         t.arm(0, counter=5)
         y = np.array([0.004, 3.0e5, -1.25][:len(topics)])
         for k in range(1, 9):  # due at once (a new grid), then at grid indices 2, 4, 6, 8 only
-            tx.transmit(t.ints, t.sigs, t.data, k, y)
+            assert tx.transmit(t.ints, t.sigs, t.data, k, y, False) == 0
         assert int(t.ints[0, tx.TI_SENT]) == 5 and int(t.ints[0, tx.TI_ERRORS]) == 0
         assert int(t.ints[0, tx.TI_LAST_K]) == 8
         dec = FrameDecoder(frame)
@@ -89,7 +123,7 @@ def test_a_frame_the_loop_sends_reaches_another_bus_and_decodes():
             spec = next(s for s in frame.signals if s.topic == topic)
             assert math.isclose(got[-1][1][topic], value, abs_tol=spec.scale / 2 + 1e-12)
         assert t.disarm(0) == 10
-        tx.transmit(t.ints, t.sigs, t.data, 10, y)
+        tx.transmit(t.ints, t.sigs, t.data, 10, y, False)
         assert int(t.ints[0, tx.TI_SENT]) == 5  # disarmed: nothing more
     finally:
         sender.shutdown()

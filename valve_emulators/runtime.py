@@ -551,6 +551,7 @@ class ValveRuntime:
             "late_events": float(c[rt.CK_EV_LATE]),
             "replayed_events": float(c[rt.CK_EV_REPLAYED]),
             "replayed_ticks": float(c[rt.CK_REPLAYED_TICKS]),
+            "status_frames_held": float(c[rt.CK_TX_HELD]),
         }
 
     def diagnostics(self) -> Diagnostics:
@@ -645,6 +646,9 @@ class ValveRuntime:
             # REPLAY_TICKS ticks), and the ticks run again for them
             "replayed_input_events": int(c[rt.CK_EV_REPLAYED]),
             "replayed_ticks": int(c[rt.CK_REPLAYED_TICKS]),
+            # status frames the real-time loop held back a tick: they would have left after the next tick's
+            # end, older than the newest tick (that tick's outputs went instead)
+            "status_frames_held": int(c[rt.CK_TX_HELD]),
             "rejected_inputs": rejected_total,
             "dropped_inputs": self.inbox.dropped,
             "watchdog": "tripped" if self.watchdog_tripped else "ok",

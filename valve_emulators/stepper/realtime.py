@@ -102,7 +102,12 @@ CK_EV_LATE = 27  # events that reached the ring after their tick had run, cumula
 CK_EV_LATE_MAX = 28  # ns: the latest of those since the last CK_RESET
 CK_EV_REPLAYED = 29  # of the late events, those whose tick was run again with them, cumulative
 CK_REPLAYED_TICKS = 30  # ticks run again for late events, cumulative
-CK_SIZE = 31
+CK_TX_HELD = 31  # status frames held back a tick (they would have left after the next tick's end), cumulative
+CK_SIZE = 32
+
+#: a frame leaves this long after the loop reads its clock at the latest (measured: 5-20 us to the kernel's
+#: stamp inside sendto); one that would then leave after the next tick has ended waits for that tick
+TX_MARGIN_NS = 20_000
 
 #: a late event is replayed if its tick is one of the last this many (the work of a replay is bounded by it)
 REPLAY_TICKS = 4
@@ -331,7 +336,9 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
         otime[oslot] = tb
         clock[CK_OUT_SEQ] = seq + 1
         if behind == 0 and tx_ints.shape[0] > 0:  # frames due at this tick end leave now (a catch-up: at its last)
-            transmit(tx_ints, tx_sigs, tx_data, k + 1, obuf[oslot])
+            # unless they would arrive after the next tick's end: then that tick's fresher outputs go, once
+            held = monotonic_ns(ts) + TX_MARGIN_NS > end + period
+            clock[CK_TX_HELD] += transmit(tx_ints, tx_sigs, tx_data, k + 1, obuf[oslot], held)
         clock[CK_K] = k + 1
         clock[CK_TICKS] += 1
         done = monotonic_ns(ts)

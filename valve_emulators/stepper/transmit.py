@@ -124,11 +124,18 @@ def pack(ints, sigs, data, row, y):  # pragma: no cover - compiled
 
 
 @njit
-def transmit(ints, sigs, data, k, y):  # pragma: no cover - compiled
-    """Send every armed frame due at grid index ``k`` (the end of the tick whose outputs are ``y``)."""
+def transmit(ints, sigs, data, k, y, overdue_only):  # pragma: no cover - compiled
+    """Send every armed frame due at grid index ``k`` (the end of the tick whose outputs are ``y``).
+
+    ``overdue_only``: only those due before ``k`` (held back once already);
+    one due at ``k`` itself waits for the next call. Returns how many waited.
+    """
+    waiting = 0
     for row in range(ints.shape[0]):
         ints[row, TI_BUSY] = 1
-        if ints[row, TI_ARMED] != 0 and k >= ints[row, TI_NEXT_K]:
+        if ints[row, TI_ARMED] != 0 and overdue_only and k == ints[row, TI_NEXT_K]:
+            waiting += 1
+        elif ints[row, TI_ARMED] != 0 and k >= ints[row, TI_NEXT_K]:
             every = ints[row, TI_EVERY]
             ints[row, TI_NEXT_K] = (k // every + 1) * every
             pack(ints, sigs, data, row, y)
@@ -147,6 +154,7 @@ def transmit(ints, sigs, data, k, y):  # pragma: no cover - compiled
                 ints[row, TI_ERRORS] += 1
             ints[row, TI_LAST_K] = k
         ints[row, TI_BUSY] = 0
+    return waiting
 
 
 class Transmitter:
