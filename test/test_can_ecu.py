@@ -86,6 +86,33 @@ def test_ecu_frames_carry_an_incrementing_counter_and_a_valid_crc():
     assert all(f.arbitration_id == 0x180 and not f.is_extended_id for f in frames)
 
 
+def test_the_ecu_sends_from_a_real_time_thread_where_asked_and_a_rig_asks_below_its_valves():
+    import time
+    from pathlib import Path
+
+    import can
+
+    from valve_emulators.rig.config import load_rig
+    from valve_emulators.rig.session import RigSession
+
+    bus = can.Bus(interface="virtual", channel="ecu-priority-test")
+    try:
+        ecu = EcuEmulator(bus, namespaces=["/brake_valve"], realtime_priority=7)
+        ecu.start()
+        deadline = time.monotonic() + 5.0
+        while not ecu.scheduling and time.monotonic() < deadline:
+            time.sleep(0.01)
+        ecu.close()
+    finally:
+        bus.shutdown()
+    assert ecu.scheduling == "SCHED_FIFO 7" or ecu.scheduling.startswith("SCHED_OTHER (SCHED_FIFO 7 refused"), \
+        ecu.scheduling
+    rig = load_rig("rig_default.yaml")  # valve nodes at 50, their feeders at 49 and 48
+    assert RigSession(rig, Path("unused")).ecu_priority() == 45
+    rig.valves[0].settings["realtime_priority"] = 0
+    assert RigSession(rig, Path("unused")).ecu_priority() == 0
+
+
 def test_a_driven_ecu_never_evaluates_a_script_before_its_start():
     import time
 

@@ -517,6 +517,11 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
             time.sleep(max(0.0, tick - (time.monotonic() - t0 - t)))
         live.end()
         sent, statuses = ecu.records()
+        elapsed = time.monotonic() - t0
+        shares = [f"{ns} {len(v) * (config.instance(ns).command.cycle_s or 0.01) / elapsed:.1%}"
+                  for ns, v in sent.items()]
+        print(f"ECU ({ecu.scheduling}): command frames at this share of their DBC cycle: {', '.join(shares)}",
+              flush=True)
         sent = {ns: held[ns] + v for ns, v in sent.items()}
         grids = _grids(session, rig)
         t0_wall = time.time() - (time.monotonic() - t0)

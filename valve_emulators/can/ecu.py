@@ -45,7 +45,7 @@ import can
 
 from ..models import VALVES, model_class
 from ..polling import wait_for
-from ..process import normal_gc, quiet_gc
+from ..process import fifo_this_thread, normal_gc, quiet_gc, timer_slack_1us
 from .frames import FrameDecoder, FrameEncoder
 from .mapping import BridgeConfig, InstanceConfig
 from .mapping import load as load_mapping
@@ -143,11 +143,21 @@ class EcuEmulator:
         The mapping (default: the shipped ``config/can_bridge.yaml``).
     namespaces:
         Only these instances (default: all).
+    realtime_priority:
+        ``SCHED_FIFO`` priority of the sending thread (0: normal scheduling).
+        A real ECU is hardware of its own; sharing a loaded machine with the
+        valves' real-time threads, the sending thread at normal priority kept
+        the servo valve's 1 ms cycle at 95.5 % in the six-valve demo, at 45
+        (and a 0.2 ms GIL switch interval in its process) at 100 %.
     """
 
     def __init__(self, bus: can.BusABC, config: BridgeConfig | None = None, *,
-                 namespaces: list[str] | None = None, history: int = 0, record: bool = False) -> None:
+                 namespaces: list[str] | None = None, history: int = 0, record: bool = False,
+                 realtime_priority: int = 0) -> None:
         self.bus = bus
+        self.realtime_priority = realtime_priority
+        #: what the sending thread got (``SCHED_FIFO 45``, or why not), once :meth:`start` ran
+        self.scheduling = ""
         self.config = (config or load_mapping()).select(namespaces)
         self._lock = threading.Lock()
         self.encoders: dict[str, FrameEncoder] = {}
@@ -329,6 +339,8 @@ class EcuEmulator:
         self._notifier.stop(timeout=1.0)
 
     def _run(self, rate_scale: float) -> None:
+        timer_slack_1us()
+        self.scheduling = fifo_this_thread(self.realtime_priority)
         insts = self.config.instances
         periods = [(inst.command.cycle_s or 0.01) / rate_scale for inst in insts]
         nxt = [self.t0] * len(insts)

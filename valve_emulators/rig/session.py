@@ -26,6 +26,7 @@ Where it runs (printed as :attr:`description`):
 from __future__ import annotations
 
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -156,11 +157,28 @@ class RigSession:
 
     def open_ecu(self, **ecu_options: Any) -> Any:
         """An :class:`~valve_emulators.can.ecu.EcuEmulator` for the rig's instances on the rig's bus
-        (``ecu_options``: ``history``, ``record``); :meth:`stop` closes it and its bus."""
-        from ..can.ecu import EcuEmulator
+        (``ecu_options``: ``history``, ``record``); :meth:`stop` closes it and its bus.
 
-        self._ecu = EcuEmulator(self.open_bus(), self.config, **ecu_options)
+        Its sending thread runs at :meth:`ecu_priority` (a real ECU does not share the valves' CPU), and
+        this process hands the GIL over within 0.2 ms (the ECU's receive thread decodes every status
+        frame), as a valve node's does.
+        """
+        from ..can.ecu import EcuEmulator
+        from .host import SWITCH_INTERVAL_S
+
+        options = {"realtime_priority": self.ecu_priority(), **ecu_options}
+        if options["realtime_priority"] > 0:
+            sys.setswitchinterval(SWITCH_INTERVAL_S)
+        self._ecu = EcuEmulator(self.open_bus(), self.config, **options)
         return self._ecu
+
+    def ecu_priority(self) -> int:
+        """5 below the lowest real-time priority of the rig's valve nodes (below their feeders); 0 if any
+        runs at normal priority."""
+        from ..process import feeder_priority
+
+        prios = [int(v.settings.get("realtime_priority", 0) or 0) for v in self.rig.valves]
+        return feeder_priority(min(prios), 5) if prios else 0
 
     def poll(self) -> list[str]:
         """Supervisor events (restarts, deaths); none in one process."""
