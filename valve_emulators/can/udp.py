@@ -118,6 +118,40 @@ def _sockaddr_in(address: str, port: int) -> bytes:
     return struct.pack("=H", socket.AF_INET) + struct.pack("!H", port) + socket.inet_aton(address) + bytes(8)
 
 
+def _receive_socket(port: int, rcvbuf: int = 0) -> tuple[socket.socket, bool]:
+    """A non-blocking UDP socket bound to ``port`` that gets only the groups it joins; (it, kernel-stamped)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if hasattr(socket, "SO_REUSEPORT"):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        try:
+            sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
+        except OSError:  # not Linux: the channel tag and python-can's filters still separate the traffic
+            pass
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            stamped = True
+        except OSError:
+            stamped = False
+        if rcvbuf:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+            except OSError:
+                pass
+        sock.bind(("", port))
+        sock.setblocking(False)
+    except OSError:
+        sock.close()
+        raise
+    return sock, stamped
+
+
+def _membership(sock: socket.socket, option: int, key: int) -> None:
+    """Join (``IP_ADD_MEMBERSHIP``) or leave the group of ``key`` on the loopback interface."""
+    sock.setsockopt(socket.IPPROTO_IP, option, socket.inet_aton(group_address(key)) + socket.inet_aton(LOOPBACK))
+
+
 MSG_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0x40)
 _PACKET_MAX = 128  # bytes of a datagram buffer (header and up to 64 data bytes)
 _CONTROL = 64  # bytes of ancillary data (one SCM_TIMESTAMPNS)
@@ -212,18 +246,7 @@ class _SentStamps:
     """
 
     def __init__(self, port: int) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            if hasattr(socket, "SO_REUSEPORT"):
-                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-            self.sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
-            self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-            self.sock.bind(("", port))
-            self.sock.setblocking(False)
-        except OSError:
-            self.sock.close()
-            raise
+        self.sock, _stamped = _receive_socket(port)  # (unstamped: stamp() finds no stamp, the send's instant)
         self._joined: set[int] = set()
         self._buffer = ctypes.create_string_buffer(_PACKET_MAX)
         self._control = ctypes.create_string_buffer(_CONTROL)
@@ -234,8 +257,7 @@ class _SentStamps:
 
     def join(self, key: int) -> None:
         if key not in self._joined:
-            self.sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
-                                 socket.inet_aton(group_address(key)) + socket.inet_aton(LOOPBACK))
+            _membership(self.sock, socket.IP_ADD_MEMBERSHIP, key)
             self._joined.add(key)
 
     def stamp(self, packet: bytes) -> float | None:
@@ -318,32 +340,13 @@ class LoopbackUdpBus(can.BusABC):
         self.last_timestamp = 0.0  # of the newest frame this bus sent
         self._stamps: _SentStamps | None = None
         self._tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
             self._tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
             self._tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
-            self._rx.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            if hasattr(socket, "SO_REUSEPORT"):
-                self._rx.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-            try:
-                self._rx.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
-            except OSError:  # not Linux: the channel tag and python-can's filters still separate the traffic
-                pass
-            try:
-                self._rx.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-                self._stamped = True
-            except OSError:
-                self._stamped = False
-            try:
-                self._rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
-            except OSError:
-                pass
-            self._rx.bind(("", self._port))
-            self._rx.setblocking(False)
+            self._rx, self._stamped = _receive_socket(self._port, RCVBUF_BYTES)
         except OSError as exc:
             self._tx.close()
-            self._rx.close()
             raise can.CanInitializationError(f"udp_loopback {channel}: {exc}") from exc
         self._ancillary = socket.CMSG_SPACE(_TIMESPEC.size) if self._stamped else 0
         self._sender = _FrameSender(self._tx.fileno(), self._port)
@@ -382,9 +385,8 @@ class LoopbackUdpBus(can.BusABC):
         self._joined = wanted
 
     def _membership(self, option: int, key: int) -> None:
-        mreq = socket.inet_aton(group_address(key)) + socket.inet_aton(LOOPBACK)
         try:
-            self._rx.setsockopt(socket.IPPROTO_IP, option, mreq)
+            _membership(self._rx, option, key)
         except OSError as exc:
             raise can.CanOperationError(f"udp_loopback {self._name}: group {group_address(key)}: {exc}") from exc
 
