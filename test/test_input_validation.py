@@ -97,8 +97,8 @@ def test_validate_for_a_valve_without_a_validation_module_exits_2(capsys, monkey
         def __init__(self, overrides=None, **kwargs):
             super().__init__(overrides, config=config_dir() / "brake_valve.yaml", **kwargs)
 
-    real_load = models._load
-    monkeypatch.setattr(models, "_load", lambda target: UnvalidatedValve if target == "test:Unvalidated"
+    real_load = models.load_class
+    monkeypatch.setattr(models, "load_class", lambda target: UnvalidatedValve if target == "test:Unvalidated"
                         else real_load(target))
     monkeypatch.setitem(models.VALVES, "unvalidated_valve", "test:Unvalidated")
     rc, err = run_cli(capsys, "validate", "unvalidated_valve")

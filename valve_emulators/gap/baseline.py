@@ -236,7 +236,8 @@ class Problem:
 BANDS_HZ = (0.0, 0.1, 1.0, 10.0, 100.0, math.inf)
 
 
-def _regimes(problem: Problem, block: Block) -> np.ndarray:
+def block_regimes(problem: Problem, block: Block) -> np.ndarray:
+    """The model's regime index at every sample of ``block`` (from the baseline replay's outputs)."""
     i = problem.index(block.recording)
     y = problem.baseline[i].outputs[block.start:block.stop]
     u = block.recording.inputs[block.start:block.stop]
@@ -269,7 +270,7 @@ def localise(problem: Problem, *, n_windows: int = 3, window_s: float | None = N
     ticks_r = np.zeros(len(names))
     n_all = 0
     for b, d in zip(blocks, res):
-        reg = _regimes(problem, b)
+        reg = block_regimes(problem, b)
         n_all += reg.size
         for s, r in d.items():
             ok = np.isfinite(r)
@@ -292,7 +293,7 @@ def localise(problem: Problem, *, n_windows: int = 3, window_s: float | None = N
     cands = []
     for bi, (b, d) in enumerate(zip(blocks, res)):
         sq = sum(np.where(np.isfinite(r), r, 0.0) ** 2 for r in d.values())
-        reg = _regimes(problem, b)
+        reg = block_regimes(problem, b)
         for k0 in range(0, max(len(sq) - w // 2, 1), w // 2):
             seg = slice(k0, min(k0 + w, len(sq)))
             e = float(np.sum(sq[seg]))

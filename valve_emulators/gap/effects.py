@@ -249,12 +249,12 @@ class Effect:
 # helpers
 # ---------------------------------------------------------------------------
 def _variant_classes(model: ValveModel) -> list[type[ValveModel]]:
-    from ..models import _load
+    from ..models import load_class
 
     out = []
     for target in type(model).variants.values():
         try:
-            cls = _load(target)
+            cls = load_class(target)
         except (ImportError, AttributeError):  # pragma: no cover - a broken registry line
             continue
         if cls is not type(model):

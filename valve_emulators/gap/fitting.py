@@ -195,9 +195,9 @@ class Evaluator:
         regimes = pb.model.regimes
         for bi, (b, d) in enumerate(zip(pb.train, pb.baseline_residuals(pb.train))):
             sq = sum(np.where(np.isfinite(r), r, 0.0) ** 2 for r in d.values())
-            from .baseline import _regimes
+            from .baseline import block_regimes
 
-            reg = _regimes(pb, b)
+            reg = block_regimes(pb, b)
             for k0 in range(0, len(sq), w):
                 seg = slice(k0, min(k0 + w, len(sq)))
                 if seg.stop - seg.start < w // 4:

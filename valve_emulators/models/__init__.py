@@ -21,7 +21,8 @@ VALVES: dict[str, str] = {
 }
 
 
-def _load(target: str) -> type[ValveModel]:
+def load_class(target: str) -> type[ValveModel]:
+    """The class a registry line names (``"package.module:Class"``), imported."""
     module, _, cls = target.partition(":")
     return getattr(importlib.import_module(module), cls)
 
@@ -36,13 +37,13 @@ def model_class(name: str, variant: str | None = None) -> type[ValveModel]:
         target = VALVES[name]
     except KeyError:
         raise ValueError(f"unknown valve {name!r}; valid: {', '.join(sorted(VALVES))}") from None
-    cls = _load(target)
+    cls = load_class(target)
     if variant is None or variant == "" or (not cls.variants and variant == "default"):
         return cls
     if variant not in cls.variants:
         valid = ", ".join(sorted(cls.variants)) or "default"
         raise ValueError(f"valve {name!r} has no model variant {variant!r}; valid: {valid}")
-    return _load(cls.variants[variant])
+    return load_class(cls.variants[variant])
 
 
 def create(name: str, variant: str | None = None, **kwargs: Any) -> ValveModel:
@@ -57,4 +58,4 @@ def create(name: str, variant: str | None = None, **kwargs: Any) -> ValveModel:
     return model_class(name, variant)(**kwargs)
 
 
-__all__ = ["VALVES", "Signal", "StateVar", "ValveModel", "create", "model_class"]
+__all__ = ["VALVES", "Signal", "StateVar", "ValveModel", "create", "load_class", "model_class"]

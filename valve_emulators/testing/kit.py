@@ -96,8 +96,8 @@ class Recording:
         self._y: list[list[float]] = []
         self._events: list[tuple[float, int, float]] = []  # (ROS time, input index, value)
 
-    # (the probe's executor thread)
-    def _add_sample(self, stamp: float, names: Sequence[str], values: Sequence[float]) -> None:
+    # -- filled by the probe's executor thread ---------------------------------------------
+    def add_sample(self, stamp: float, names: Sequence[str], values: Sequence[float]) -> None:
         if stamp < self.t_begin:
             return
         if list(names) != self.output_names:
@@ -109,7 +109,7 @@ class Recording:
             self._t.append(stamp)
             self._y.append(list(values))
 
-    def _add_input(self, t: float, name: str, value: float, stamped: bool = True) -> None:
+    def add_input(self, t: float, name: str, value: float, stamped: bool = True) -> None:
         if t < self.t_begin or name not in self.input_names:
             return
         with self._lock:
@@ -140,13 +140,19 @@ class Recording:
         return self.snapshot()[1]
 
     def output(self, name: str) -> np.ndarray:
-        return self.outputs[:, self._out_index(name)]
+        return self.outputs[:, self.output_index(name)]
 
     def latest(self) -> dict[str, float] | None:
         with self._lock:
             return dict(zip(self.output_names, self._y[-1])) if self._y else None
 
-    def _out_index(self, name: str) -> int:
+    def samples_from(self, i: int) -> list[tuple[float, list[float]]]:
+        """``(stamp, outputs)`` of sample ``i`` on (stamps as received, not since :attr:`t0`)."""
+        with self._lock:
+            return list(zip(self._t[i:], self._y[i:]))
+
+    def output_index(self, name: str) -> int:
+        """The column of output ``name`` (KeyError naming the recorded ones)."""
         if name not in self.output_names:
             raise KeyError(f"{name!r} is not a recorded output; recorded: {', '.join(self.output_names)}")
         return self.output_names.index(name)
@@ -354,18 +360,18 @@ class EmulatedValve:
 
     def _on_outputs(self, _t: float, msg: Any) -> None:
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        self.recording._add_sample(stamp, msg.name, msg.position)
+        self.recording.add_sample(stamp, msg.name, msg.position)
 
     def _on_commands(self, _t: float, msg: Any) -> None:
         now = self.probe.ros_now()
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         t = stamp if stamp > 0 and 0.0 <= now - stamp <= _STAMP_TRUST_S else now
         for name, value in zip(msg.name, msg.position):
-            self.recording._add_input(t, name, value)
+            self.recording.add_input(t, name, value)
 
     def _input_callback(self, name: str, field_name: str) -> Callable[[float, Any], None]:
         def callback(_t: float, msg: Any) -> None:
-            self.recording._add_input(self.probe.ros_now(), name, getattr(msg, field_name), stamped=False)
+            self.recording.add_input(self.probe.ros_now(), name, getattr(msg, field_name), stamped=False)
 
         return callback
 
@@ -521,7 +527,7 @@ class EmulatedValve:
         latest = self.recording.latest()
         if latest is None:
             raise LookupError(f"{self.node_name}: no output sample recorded yet")
-        return latest[self.output_names[self.recording._out_index(name)]]
+        return latest[self.output_names[self.recording.output_index(name)]]
 
     def wait_for(self, condition: Callable[[dict[str, float]], bool], timeout: float, *,
                  what: str = "the condition") -> dict[str, float]:
@@ -540,7 +546,7 @@ class EmulatedValve:
                    hold: float = 0.0) -> float:
         """Until output ``name`` is ``op`` (``>``, ``>=``, ``<``, ``<=``, or ``near`` with ``tol``) ``value``,
         for ``hold`` s of model time if given; returns the value. AssertionError after ``timeout``."""
-        self.recording._out_index(name)
+        self.recording.output_index(name)
         if op == "near":
             if tol is None:
                 raise ValueError("op 'near' needs tol")
@@ -553,23 +559,23 @@ class EmulatedValve:
         else:
             raise ValueError(f"op must be one of {', '.join([*_OPS, 'near'])}, got {op!r}")
         unit = self.units.get(name, "")
-        j = self.recording._out_index(name)
-        state: dict[str, Any] = {"rec": None, "seen": 0, "ok_since": None}
+        j = self.recording.output_index(name)
+        state: dict[str, Any] = {"rec": None, "seen": 0, "ok_since": None, "last": None}
 
         def holds(_y: dict[str, float]) -> bool:
             rec = self.recording
             if state["rec"] is not rec:  # (a reset began a new recording)
-                state.update(rec=rec, seen=0, ok_since=None)
-            with rec._lock:
-                new = list(zip(rec._t[state["seen"]:], rec._y[state["seen"]:]))
+                state.update(rec=rec, seen=0, ok_since=None, last=None)
+            new = rec.samples_from(state["seen"])
             state["seen"] += len(new)
             for t, y in new:
+                state["last"] = t
                 if not check(float(y[j])):
                     state["ok_since"] = None
                 elif state["ok_since"] is None:
                     state["ok_since"] = t
             ok_since = state["ok_since"]
-            return ok_since is not None and (not hold or rec._t[-1] - ok_since >= hold)
+            return ok_since is not None and (not hold or state["last"] - ok_since >= hold)
 
         what = f"{name} {text} {unit}" + (f" for {hold:g} s" if hold else "")
         return self.wait_for(holds, timeout, what=what)[name]
@@ -639,7 +645,7 @@ class EmulatedValve:
         t_in, u = rec.inputs_trace(until=float(t[-1]))
         res = simulate(model, t_in, u, self.rate_hz, duration=float(t[-1]))
         names = list(signals or rec.output_names)
-        recorded = {n: y[:, rec._out_index(n)] for n in names}
+        recorded = {n: y[:, rec.output_index(n)] for n in names}
         result = compare(t, recorded, res.time, {n: res.column(n) for n in names}, max_delay=max_delay,
                          max_lead=max_delay if rec.unstamped_inputs else 0.0,
                          units={n: self.units.get(n, "") for n in names})
