@@ -8,6 +8,7 @@ mapping; and what it sends must reach another bus and decode there.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 
@@ -61,8 +62,10 @@ def test_the_loop_packs_the_python_encoders_bytes(ns, frame):
         assert compiled.frame_bytes(t, 0, columns[i]) == expected, (i, columns[i])
 
 
-def test_a_frame_that_would_leave_late_waits_one_tick_for_fresher_outputs():
-    """``overdue_only`` (the loop finished its tick after the next tick's end): a frame due now waits, once."""
+@contextlib.contextmanager
+def _loop_frame(counter: int):
+    """The EPVA's 29-bit status frame bound to a ``udp_loopback`` bus, sent every second grid index,
+    armed at ``counter``; yields (frame, transmitter, topics, a bus that receives it)."""
     ns, frame = next((ns, f) for ns, f in FRAMES if f.is_extended)
     channel = f"test_compiled_{time.time_ns() % 10**9}"
     sender = LoopbackUdpBus(channel)
@@ -72,7 +75,17 @@ def test_a_frame_that_would_leave_late_waits_one_tick_for_fresher_outputs():
         t, topics = _row(frame)
         compiled.bind(t, 0, compiled.raw_endpoint(sender, frame))
         t.ints[0, tx.TI_EVERY] = 2
-        t.arm(0, counter=0)
+        t.arm(0, counter=counter)
+        yield frame, t, topics, receiver
+    finally:
+        t.disarm(0)
+        sender.shutdown()
+        receiver.shutdown()
+
+
+def test_a_frame_that_would_leave_late_waits_one_tick_for_fresher_outputs():
+    """``overdue_only`` (the loop finished its tick after the next tick's end): a frame due now waits, once."""
+    with _loop_frame(counter=0) as (frame, t, topics, receiver):
         y0, y1 = np.array([0.001, 2.0e5, 0.5][:len(topics)]), np.array([0.002, 2.5e5, 1.0][:len(topics)])
         assert tx.transmit(t.ints, t.sigs, t.data, 2, y0, False) == 0  # due: sent, next due at 4
         assert tx.transmit(t.ints, t.sigs, t.data, 4, y0, True) == 1  # due but late: held back
@@ -89,23 +102,10 @@ def test_a_frame_that_would_leave_late_waits_one_tick_for_fresher_outputs():
         assert len(got) == 2
         spec = next(s for s in frame.signals if s.topic == topics[0])
         assert math.isclose(got[1][topics[0]], y1[0], abs_tol=spec.scale / 2 + 1e-12)
-    finally:
-        t.disarm(0)
-        sender.shutdown()
-        receiver.shutdown()
 
 
 def test_a_frame_the_loop_sends_reaches_another_bus_and_decodes():
-    ns, frame = next((ns, f) for ns, f in FRAMES if f.is_extended)  # the EPVA's 29-bit status
-    channel = f"test_compiled_{time.time_ns() % 10**9}"
-    sender = LoopbackUdpBus(channel)
-    receiver = LoopbackUdpBus(channel, can_filters=[{"can_id": frame.frame_id, "can_mask": 0x1FFFFFFF,
-                                                     "extended": True}])
-    try:
-        t, topics = _row(frame)
-        compiled.bind(t, 0, compiled.raw_endpoint(sender, frame))
-        t.ints[0, tx.TI_EVERY] = 2
-        t.arm(0, counter=5)
+    with _loop_frame(counter=5) as (frame, t, topics, receiver):
         y = np.array([0.004, 3.0e5, -1.25][:len(topics)])
         for k in range(1, 9):  # due at once (a new grid), then at grid indices 2, 4, 6, 8 only
             assert tx.transmit(t.ints, t.sigs, t.data, k, y, False) == 0
@@ -125,9 +125,6 @@ def test_a_frame_the_loop_sends_reaches_another_bus_and_decodes():
         assert t.disarm(0) == 10
         tx.transmit(t.ints, t.sigs, t.data, 10, y, False)
         assert int(t.ints[0, tx.TI_SENT]) == 5  # disarmed: nothing more
-    finally:
-        sender.shutdown()
-        receiver.shutdown()
 
 
 def test_frames_the_loop_cannot_pack_are_named():

@@ -96,17 +96,22 @@ def test_the_ecu_sends_from_a_real_time_thread_where_asked_and_a_rig_asks_below_
     from valve_emulators.rig.session import RigSession
 
     bus = can.Bus(interface="virtual", channel="ecu-priority-test")
+    valve = can.Bus(interface="virtual", channel="ecu-priority-test")
     try:
         ecu = EcuEmulator(bus, namespaces=["/brake_valve"], realtime_priority=7)
         ecu.start()
+        status = ecu.config.instance("/brake_valve").statuses[0]
+        valve.send(can.Message(arbitration_id=status.frame_id, is_extended_id=status.is_extended,
+                               data=bytes(status.message.length)))
         deadline = time.monotonic() + 5.0
-        while not ecu.scheduling and time.monotonic() < deadline:
+        while not (ecu.scheduling and ecu.receive_scheduling) and time.monotonic() < deadline:
             time.sleep(0.01)
         ecu.close()
     finally:
         bus.shutdown()
-    assert ecu.scheduling == "SCHED_FIFO 7" or ecu.scheduling.startswith("SCHED_OTHER (SCHED_FIFO 7 refused"), \
-        ecu.scheduling
+        valve.shutdown()
+    for got in (ecu.scheduling, ecu.receive_scheduling):  # the sending thread, the receiving thread
+        assert got == "SCHED_FIFO 7" or got.startswith("SCHED_OTHER (SCHED_FIFO 7 refused"), got
     rig = load_rig("rig_default.yaml")  # valve nodes at 50, their feeders at 49 and 48
     assert RigSession(rig, Path("unused")).ecu_priority() == 45
     rig.valves[0].settings["realtime_priority"] = 0

@@ -124,6 +124,8 @@ class _EcuListener(can.Listener):
         self.ecu = ecu
 
     def on_message_received(self, msg: can.Message) -> None:
+        if not self.ecu.receive_scheduling:  # the notifier's thread, at the sending thread's priority
+            self.ecu.receive_scheduling = fifo_this_thread(self.ecu.realtime_priority)
         self.ecu._on_message(msg)
 
     def on_error(self, exc: Exception) -> None:
@@ -158,6 +160,9 @@ class EcuEmulator:
         self.realtime_priority = realtime_priority
         #: what the sending thread got (``SCHED_FIFO 45``, or why not), once :meth:`start` ran
         self.scheduling = ""
+        #: the same for the thread that receives the status frames, once the first arrived (at normal
+        #: priority it starved beside the sending thread: 12 valves lost most of their status frames)
+        self.receive_scheduling = ""
         self.config = (config or load_mapping()).select(namespaces)
         self._lock = threading.Lock()
         self.encoders: dict[str, FrameEncoder] = {}
