@@ -14,11 +14,13 @@ Import this module before anything that is decorated with :func:`njit`.
 
 from __future__ import annotations
 
+import builtins
+import dis
 import hashlib
 import os
 import sys
 import types as _pytypes
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -94,15 +96,103 @@ def njit(func: Callable | None = None, **options: Any) -> Any:
     return numba.njit(**options)(func)
 
 
+class FreeName:
+    """A kernel template's free name in the template's own module: the placeholder :func:`specialise` replaces.
+
+    A template module defines each name its templates call but do not own
+    (``rhs = FreeName("rhs")``), so the name is defined for readers and
+    linters, and a call from plain Python says what is missing.
+    """
+
+    __slots__ = ("name",)
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        raise TypeError(f"{self.name!r} is a free name of a kernel template: only a copy made by "
+                        f"valve_emulators.jit.specialise can call it")
+
+    def __repr__(self) -> str:
+        return f"FreeName({self.name!r})"
+
+
+def template(*free_names: str) -> Callable[[Callable], Callable]:
+    """Declare a function a kernel template whose ``free_names`` :func:`specialise` binds (a decorator).
+
+    The function is left as it is (plain Python, never compiled itself);
+    :func:`specialise` compiles copies of it and refuses bindings that do not
+    match ``free_names``.
+    """
+
+    def declare(func: Callable) -> Callable:
+        func.__free_names__ = tuple(free_names)  # type: ignore[attr-defined]
+        return func
+
+    return declare
+
+
+def free_names(func: Callable) -> tuple[str, ...]:
+    """The free names ``func`` declares with :func:`template`; ``TypeError`` if it is not a template."""
+    names = getattr(func, "__free_names__", None)
+    if names is None:
+        raise TypeError(f"{func.__qualname__} is not a kernel template: declare its free names with "
+                        f"@valve_emulators.jit.template(...)")
+    return names
+
+
+def _globals_read(code: _pytypes.CodeType) -> set[str]:
+    """The global names ``code`` (and any code nested in it) reads."""
+    names = {ins.argval for ins in dis.get_instructions(code) if ins.opname == "LOAD_GLOBAL"}
+    for const in code.co_consts:
+        if isinstance(const, _pytypes.CodeType):
+            names |= _globals_read(const)
+    return names
+
+
+def _defined(scope: Mapping[str, Any], name: str) -> bool:
+    """``name`` has a value a compiled copy can use: defined, and not a free name or a template itself."""
+    if name not in scope:
+        return hasattr(builtins, name)
+    value = scope[name]
+    return not isinstance(value, FreeName) and not hasattr(value, "__free_names__")
+
+
+def check_bindings(template: Callable, bindings: Mapping[str, Any]) -> None:
+    """``TypeError`` unless ``bindings`` binds exactly the free names ``template`` declares.
+
+    Refused as well: a declared name the template never reads, and a global
+    it reads that is not declared and has no usable value in its module
+    (undefined, a :class:`FreeName`, another template). Numba would report
+    those only at the first call of the compiled copy, far from their cause.
+    """
+    declared = set(free_names(template))
+    read = _globals_read(template.__code__)
+    problems = []
+    if missing := sorted(declared - set(bindings)):
+        problems.append(f"no binding for {', '.join(missing)}")
+    if extra := sorted(set(bindings) - declared):
+        problems.append(f"bindings for names it does not declare: {', '.join(extra)}")
+    if unread := sorted(declared - read):
+        problems.append(f"declares free names it never reads: {', '.join(unread)}")
+    if unbound := sorted(n for n in read - declared if not _defined(template.__globals__, n)):
+        problems.append(f"reads names neither declared free nor defined in {template.__module__}: "
+                        f"{', '.join(unbound)}")
+    if problems:
+        raise TypeError(f"cannot specialise {template.__qualname__}: {'; '.join(problems)}")
+
+
 def specialise(template: Callable, tag: str, **bindings: Any) -> Any:
-    """Compile a copy of ``template`` whose free global names are ``bindings``.
+    """Compile a copy of ``template`` whose free names (:func:`template`) are ``bindings``.
 
     Numba cannot cache a function that receives another jitted function as
     an argument, nor a closure over one. A template written against a global
     name (``rhs``) and re-bound per model keeps every call direct (inlinable)
     and cacheable: each copy gets its own qualified name, hence its own cache
-    entry.
+    entry. The bindings must match the names the template declares
+    (:func:`check_bindings`): a wrong or missing one is refused here.
     """
+    check_bindings(template, bindings)
     namespace = dict(template.__globals__)
     namespace.update(bindings)
     name = f"{template.__name__}__{tag}"

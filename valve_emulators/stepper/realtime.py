@@ -64,7 +64,7 @@ import time
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import FreeName, njit, template
 from .clock import monotonic_ns, sleep_until_ns  # noqa: F401  (globals of the template)
 from .ticks import EVENT_EPS
 from .transmit import transmit
@@ -128,6 +128,11 @@ LAG_BINS_PER_TICK = 64
 RING = 4096
 OUT_RING = 256
 
+#: bound per model by ``kernels_for``: its ``integrate`` (``trbdf2``), its ``output`` and the step-size rule
+integrate = FreeName("integrate")
+output = FreeName("output")
+keep_step_after_split = FreeName("keep_step_after_split")
+
 
 @njit
 def _account(rc, worst, x, x_rest, clock):  # pragma: no cover - compiled
@@ -138,6 +143,7 @@ def _account(rc, worst, x, x_rest, clock):  # pragma: no cover - compiled
     return rc if rc > worst else worst
 
 
+@template("integrate", "output", "keep_step_after_split")
 def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_base, dt,
              ev_ns, ev_idx, ev_val, ev_ctr, x_rest, hist, ts, watched, safe, obuf, otime,
              snap, snap_i, tx_ints, tx_sigs, tx_data):  # pragma: no cover
@@ -240,15 +246,15 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
                         break  # belongs to a later tick
                     te = pa + ((ev_ns[slot] - pstart) / period) * dt
                     if te > t + eps and te < pb - eps:
-                        rc = integrate(x, u, p, t, te, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+                        rc = integrate(x, u, p, t, te, ctl, atol, xscale, jac, lu, piv, work, stats)
                         worst = _account(rc, worst, x, x_rest, clock)
                         t = te
                     u[ev_idx[slot]] = ev_val[slot]
                     q += 1
                 h_keep = ctl[CTL_H]
-                rc = integrate(x, u, p, t, pb, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+                rc = integrate(x, u, p, t, pb, ctl, atol, xscale, jac, lu, piv, work, stats)
                 if t > pa:
-                    keep_step_after_split(ctl, h_keep)  # noqa: F821
+                    keep_step_after_split(ctl, h_keep)
                 worst = _account(rc, worst, x, x_rest, clock)
             for q in range(kk + 1, k):  # their records are of the trajectory without these events
                 snap_i[q % n_snap, SN_VALID] = 0
@@ -311,7 +317,7 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
                     clock[CK_EV_LATE_MAX] = start - t_recv
             te = ta + ((t_recv - start) / period) * dt
             if te > t + eps and te < tb - eps:
-                rc = integrate(x, u, p, t, te, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+                rc = integrate(x, u, p, t, te, ctl, atol, xscale, jac, lu, piv, work, stats)
                 worst = _account(rc, worst, x, x_rest, clock)
                 t = te
             idx = ev_idx[slot]
@@ -326,13 +332,13 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
             tail += 1
         ev_ctr[1] = tail
         h_keep = ctl[CTL_H]
-        rc = integrate(x, u, p, t, tb, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+        rc = integrate(x, u, p, t, tb, ctl, atol, xscale, jac, lu, piv, work, stats)
         if t > ta:
-            keep_step_after_split(ctl, h_keep)  # noqa: F821
+            keep_step_after_split(ctl, h_keep)
         worst = _account(rc, worst, x, x_rest, clock)
         seq = clock[CK_OUT_SEQ]
         oslot = seq % n_out
-        output(tb, x, u, p, obuf[oslot])  # noqa: F821
+        output(tb, x, u, p, obuf[oslot])
         otime[oslot] = tb
         clock[CK_OUT_SEQ] = seq + 1
         if behind == 0 and tx_ints.shape[0] > 0:  # frames due at this tick end leave now (a catch-up: at its last)

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+from ..jit import FreeName, template
 from .trbdf2 import CTL_H, FAILED, OK
 
 #: events closer than this fraction of a tick to a tick boundary are on it
 EVENT_EPS = 1e-9
 
+#: bound per model by ``kernels_for``: its ``integrate`` (``trbdf2``), its ``output`` and the step-size rule
+integrate = FreeName("integrate")
+output = FreeName("output")
+keep_step_after_split = FreeName("keep_step_after_split")
 
+
+@template("integrate", "output", "keep_step_after_split")
 def run_ticks(
     x, u0, p, t0, dt, n_ticks, ev_t, ev_u, x_rest, ctl, atol, xscale, jac, lu, piv, work, stats, ybuf, status
 ):  # pragma: no cover
@@ -32,7 +39,7 @@ def run_ticks(
         t = ta
         worst = OK
         while j < n_ev and ev_t[j] < tb - eps:
-            rc = integrate(x, u, p, t, ev_t[j], ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+            rc = integrate(x, u, p, t, ev_t[j], ctl, atol, xscale, jac, lu, piv, work, stats)
             worst = max(worst, rc)
             if rc == FAILED:
                 x[:] = x_rest
@@ -40,13 +47,13 @@ def run_ticks(
             u[:] = ev_u[j]
             j += 1
         h_keep = ctl[CTL_H]
-        rc = integrate(x, u, p, t, tb, ctl, atol, xscale, jac, lu, piv, work, stats)  # noqa: F821
+        rc = integrate(x, u, p, t, tb, ctl, atol, xscale, jac, lu, piv, work, stats)
         if t > ta:
-            keep_step_after_split(ctl, h_keep)  # noqa: F821
+            keep_step_after_split(ctl, h_keep)
         worst = max(worst, rc)
         if rc == FAILED:
             x[:] = x_rest
         status[k] = worst
-        output(tb, x, u, p, ybuf[k])  # noqa: F821
+        output(tb, x, u, p, ybuf[k])
     u0[:] = u
     return j

@@ -21,9 +21,11 @@ call, a Newton iteration that converges slowly or not at all, a rejected step,
 or after ``JAC_MAX_AGE`` accepted steps) and otherwise re-used across
 sub-steps and ticks; ``M`` is refactored when ``h`` changes.
 
-The kernels in this file are *templates*: ``rhs`` is a free global name that
-:func:`valve_emulators.jit.specialise` binds to one model's right-hand side,
-so the call is direct (numba inlines it) and the compiled code is cached.
+The kernels in this file are *templates* (:func:`valve_emulators.jit.template`):
+``rhs`` is a free name that :func:`valve_emulators.jit.specialise` binds to one
+model's right-hand side (and ``integrate``'s ``jacobian`` and ``newton_stage``
+to their copies for that model), so the call is direct (numba inlines it) and
+the compiled code is cached.
 Nothing here knows which valve it is integrating.
 """
 
@@ -32,6 +34,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from ..jit import FreeName, template
 
 GAMMA = 2.0 - math.sqrt(2.0)
 D = GAMMA / 2.0
@@ -143,7 +147,11 @@ def error_norm(e, xa, xb, atol, rtol):  # pragma: no cover - compiled
 # Templates (``rhs`` is bound per model by ``valve_emulators.jit.specialise``)
 # ---------------------------------------------------------------------------
 
+#: the model's right-hand side ``rhs(t, x, u, p, dxdt)``
+rhs = FreeName("rhs")
 
+
+@template("rhs")
 def jacobian(t, x, u, p, f0, jac, xscale, tmp, stats):  # pragma: no cover
     """Forward-difference Jacobian ``jac[i, j] = d f_i / d x_j`` at ``(t, x)``."""
     n = x.shape[0]
@@ -153,7 +161,7 @@ def jacobian(t, x, u, p, f0, jac, xscale, tmp, stats):  # pragma: no cover
         delta = sq * max(abs(xj), xscale[j])
         x[j] = xj + delta
         delta = x[j] - xj  # exactly representable increment
-        rhs(t, x, u, p, tmp)  # noqa: F821
+        rhs(t, x, u, p, tmp)
         x[j] = xj
         for i in range(n):
             jac[i, j] = (tmp[i] - f0[i]) / delta
@@ -161,6 +169,7 @@ def jacobian(t, x, u, p, f0, jac, xscale, tmp, stats):  # pragma: no cover
     stats[ST_RHS_EVALS] += n
 
 
+@template("rhs")
 def newton_stage(t, c, z, fz, u, p, dh, lu, piv, atol, rtol, maxit, dx, stats):  # pragma: no cover
     """Solve ``z - dh f(t, z) = c`` by simplified Newton from the guess in ``z``.
 
@@ -172,7 +181,7 @@ def newton_stage(t, c, z, fz, u, p, dh, lu, piv, atol, rtol, maxit, dx, stats): 
     theta = 0.0
     prev = 0.0
     for it in range(maxit):
-        rhs(t, z, u, p, fz)  # noqa: F821
+        rhs(t, z, u, p, fz)
         stats[ST_RHS_EVALS] += 1
         for i in range(n):
             dx[i] = c[i] - z[i] + dh * fz[i]
@@ -201,6 +210,7 @@ def newton_stage(t, c, z, fz, u, p, dh, lu, piv, atol, rtol, maxit, dx, stats): 
     return True, theta
 
 
+@template("rhs", "jacobian", "newton_stage")
 def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  # pragma: no cover
     """Advance ``x`` from ``t0`` to exactly ``t1`` with inputs ``u`` held.
 
@@ -264,7 +274,7 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
 
         # f at the step start is always evaluated afresh: the forward
         # differences of the Jacobian need it exact.
-        rhs(t, x, u, p, f0)  # noqa: F821
+        rhs(t, x, u, p, f0)
         stats[ST_RHS_EVALS] += 1
         if ctl[CTL_JAC_OK] == 0.0:
             jacobian(t, x, u, p, f0, jac, xscale, tmp, stats)

@@ -1,0 +1,91 @@
+"""The compile contract: kernel templates declare their free names, and ``specialise`` checks the bindings.
+
+A template whose bindings are wrong is refused when it is specialised, with
+the names at fault, not at the first call of the compiled copy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from valve_emulators import jit
+from valve_emulators.jit import FreeName, specialise, template
+from valve_emulators.stepper import realtime, ticks, trbdf2
+
+#: the template module's placeholder for the free name ``scale``
+scale = FreeName("scale")
+
+
+@jit.njit
+def _double(v):  # pragma: no cover - compiled
+    return 2.0 * v
+
+
+@template("scale")
+def _scaled_sum(a):  # pragma: no cover - compiled copies only
+    total = 0.0
+    for v in a:
+        total += scale(v)
+    return total
+
+
+@template("scale")
+def _reads_an_undeclared_name(a):  # pragma: no cover - never compiled
+    return scale(a[0]) + offset(a[0])  # noqa: F821 - the mistake this test is about
+
+
+@template("scale", "shift")
+def _declares_an_unread_name(a):  # pragma: no cover - never compiled
+    return scale(a[0])
+
+
+def _not_a_template(a):  # pragma: no cover - never compiled
+    return a[0]
+
+
+def test_a_template_with_its_free_names_bound_compiles_and_calls_them():
+    kernel = specialise(_scaled_sum, "double", scale=_double)
+    assert kernel(np.array([1.0, 2.5])) == 7.0
+
+
+def test_a_missing_binding_is_refused_at_specialise_time_naming_it():
+    with pytest.raises(TypeError, match=r"_scaled_sum: no binding for scale"):
+        specialise(_scaled_sum, "none")
+
+
+def test_a_binding_the_template_does_not_declare_is_refused():
+    with pytest.raises(TypeError, match=r"bindings for names it does not declare: rhs"):
+        specialise(_scaled_sum, "extra", scale=_double, rhs=_double)
+
+
+def test_a_template_reading_an_unbound_name_is_refused_at_specialise_time():
+    with pytest.raises(TypeError, match=r"reads names neither declared free nor defined in .*: offset"):
+        specialise(_reads_an_undeclared_name, "undeclared", scale=_double)
+
+
+def test_a_declared_name_the_template_never_reads_is_refused():
+    with pytest.raises(TypeError, match=r"declares free names it never reads: shift"):
+        specialise(_declares_an_unread_name, "unread", scale=_double, shift=_double)
+
+
+def test_only_templates_are_specialised():
+    with pytest.raises(TypeError, match=r"_not_a_template is not a kernel template"):
+        specialise(_not_a_template, "plain")
+
+
+def test_a_free_name_called_from_python_says_what_it_is():
+    with pytest.raises(TypeError, match=r"'scale' is a free name of a kernel template"):
+        _scaled_sum(np.array([1.0]))
+
+
+@pytest.mark.parametrize("kernel, names", [
+    (trbdf2.jacobian, ("rhs",)),
+    (trbdf2.newton_stage, ("rhs",)),
+    (trbdf2.integrate, ("rhs", "jacobian", "newton_stage")),
+    (ticks.run_ticks, ("integrate", "output", "keep_step_after_split")),
+    (realtime.rt_chunk, ("integrate", "output", "keep_step_after_split")),
+])
+def test_the_stepper_templates_declare_exactly_the_names_they_read_unbound(kernel, names):
+    assert jit.free_names(kernel) == names
+    jit.check_bindings(kernel, dict.fromkeys(names))  # (what the names are bound to is not checked)
