@@ -6,6 +6,9 @@ the names at fault, not at the first call of the compiled copy.
 
 from __future__ import annotations
 
+import ast
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -83,9 +86,34 @@ def test_a_free_name_called_from_python_says_what_it_is():
     (trbdf2.jacobian, ("rhs",)),
     (trbdf2.newton_stage, ("rhs",)),
     (trbdf2.integrate, ("rhs", "jacobian", "newton_stage")),
-    (ticks.run_ticks, ("integrate", "output", "keep_step_after_split")),
-    (realtime.rt_chunk, ("integrate", "output", "keep_step_after_split")),
+    (ticks.run_ticks, ("integrate", "output")),
+    (realtime.rt_chunk, ("integrate", "output")),
 ])
 def test_the_stepper_templates_declare_exactly_the_names_they_read_unbound(kernel, names):
     assert jit.free_names(kernel) == names
     jit.check_bindings(kernel, dict.fromkeys(names))  # (what the names are bound to is not checked)
+
+
+def _module_level_rebindings(path: Path) -> list[str]:
+    """``module.name = ...`` statements at the top level of ``path`` that assign to an imported module."""
+    tree = ast.parse(path.read_text())
+    imported = {alias.asname or alias.name.split(".")[0] for node in tree.body
+                if isinstance(node, ast.Import | ast.ImportFrom) for alias in node.names}
+    found = []
+    for node in tree.body:
+        targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(
+            node, ast.AnnAssign | ast.AugAssign) else []
+        for target in targets:
+            if isinstance(target, ast.Attribute) and isinstance(target.value, ast.Name) \
+                    and target.value.id in imported:
+                found.append(f"{path.name}:{node.lineno} {ast.unparse(target)}")
+    return found
+
+
+def test_no_module_rebinds_another_modules_functions_at_import():
+    """The generic numerics (LU, error norm, step-size rule) are compiled where they are defined."""
+    package = Path(jit.__file__).parent
+    found = [hit for path in sorted(package.rglob("*.py")) for hit in _module_level_rebindings(path)]
+    assert not found, "module-level assignments to another module's names:\n  " + "\n  ".join(found)
+    assert all(hasattr(f, "py_func") for f in (trbdf2.lu_factor, trbdf2.lu_solve, trbdf2.error_norm,
+                                               trbdf2.keep_step_after_split))

@@ -34,13 +34,6 @@ if TYPE_CHECKING:
 __all__ = ["FixedRateStepper", "TickStats", "OK", "CAPPED", "FAILED", "kernels_for"]
 
 
-# Generic numerics, compiled once for every model.
-_t.lu_factor = jit.njit(_t.lu_factor)
-_t.lu_solve = jit.njit(_t.lu_solve)
-_t.error_norm = jit.njit(_t.error_norm)
-_t.keep_step_after_split = jit.njit(_t.keep_step_after_split)
-
-
 @dataclass
 class Kernels:
     """The compiled functions of one model class."""
@@ -65,10 +58,8 @@ def kernels_for(model_cls: type) -> Kernels:
         jac = jit.specialise(_t.jacobian, tag, rhs=rhs)
         newton = jit.specialise(_t.newton_stage, tag, rhs=rhs)
         integ = jit.specialise(_t.integrate, tag, rhs=rhs, jacobian=jac, newton_stage=newton)
-        run = jit.specialise(_run_ticks, tag, integrate=integ, output=model_cls.output,
-                             keep_step_after_split=_t.keep_step_after_split)
-        chunk = jit.specialise(_rt.rt_chunk, tag, integrate=integ, output=model_cls.output,
-                               keep_step_after_split=_t.keep_step_after_split)
+        run = jit.specialise(_run_ticks, tag, integrate=integ, output=model_cls.output)
+        chunk = jit.specialise(_rt.rt_chunk, tag, integrate=integ, output=model_cls.output)
         ker = Kernels(integ, run, chunk, model_cls.output, rhs)
         _KERNELS[model_cls] = ker
     return ker

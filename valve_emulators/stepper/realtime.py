@@ -68,7 +68,7 @@ from ..jit import FreeName, njit, template
 from .clock import monotonic_ns, sleep_until_ns  # noqa: F401  (globals of the template)
 from .ticks import EVENT_EPS
 from .transmit import transmit
-from .trbdf2 import CTL_H, FAILED, OK
+from .trbdf2 import CTL_H, FAILED, OK, keep_step_after_split
 
 # int64 ``clock`` vector shared with Python
 CK_ORIGIN = 0  # ns (CLOCK_MONOTONIC) of grid instant 0, the wall instant of model time t_base
@@ -128,10 +128,9 @@ LAG_BINS_PER_TICK = 64
 RING = 4096
 OUT_RING = 256
 
-#: bound per model by ``kernels_for``: its ``integrate`` (``trbdf2``), its ``output`` and the step-size rule
+#: bound per model by ``kernels_for``: its ``integrate`` (``trbdf2``) and its ``output``
 integrate = FreeName("integrate")
 output = FreeName("output")
-keep_step_after_split = FreeName("keep_step_after_split")
 
 
 @njit
@@ -143,7 +142,7 @@ def _account(rc, worst, x, x_rest, clock):  # pragma: no cover - compiled
     return rc if rc > worst else worst
 
 
-@template("integrate", "output", "keep_step_after_split")
+@template("integrate", "output")
 def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_base, dt,
              ev_ns, ev_idx, ev_val, ev_ctr, x_rest, hist, ts, watched, safe, obuf, otime,
              snap, snap_i, tx_ints, tx_sigs, tx_data):  # pragma: no cover

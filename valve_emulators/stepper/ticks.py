@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 from ..jit import FreeName, template
-from .trbdf2 import CTL_H, FAILED, OK
+from .trbdf2 import CTL_H, FAILED, OK, keep_step_after_split
 
 #: events closer than this fraction of a tick to a tick boundary are on it
 EVENT_EPS = 1e-9
 
-#: bound per model by ``kernels_for``: its ``integrate`` (``trbdf2``), its ``output`` and the step-size rule
+#: bound per model by ``kernels_for``: its ``integrate`` (``trbdf2``) and its ``output``
 integrate = FreeName("integrate")
 output = FreeName("output")
-keep_step_after_split = FreeName("keep_step_after_split")
 
 
-@template("integrate", "output", "keep_step_after_split")
+@template("integrate", "output")
 def run_ticks(
     x, u0, p, t0, dt, n_ticks, ev_t, ev_u, x_rest, ctl, atol, xscale, jac, lu, piv, work, stats, ybuf, status
 ):  # pragma: no cover

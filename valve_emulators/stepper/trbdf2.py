@@ -35,7 +35,7 @@ import math
 
 import numpy as np
 
-from ..jit import FreeName, template
+from ..jit import FreeName, njit, template
 
 GAMMA = 2.0 - math.sqrt(2.0)
 D = GAMMA / 2.0
@@ -82,6 +82,7 @@ _F0, _Z, _FZ, _Y, _FY, _C, _DX, _TMP, _ERR, _X0, _XP = range(11)
 WORK_ROWS = 11
 
 
+@njit
 def lu_factor(a, piv):  # pragma: no cover - compiled
     """In-place LU with partial pivoting; returns False for a singular matrix."""
     n = a.shape[0]
@@ -111,6 +112,7 @@ def lu_factor(a, piv):  # pragma: no cover - compiled
     return True
 
 
+@njit
 def lu_solve(lu, piv, b):  # pragma: no cover - compiled
     """Solve ``LU x = P b`` in place in ``b``."""
     n = lu.shape[0]
@@ -132,6 +134,7 @@ def lu_solve(lu, piv, b):  # pragma: no cover - compiled
         b[i] = s / lu[i, i]
 
 
+@njit
 def error_norm(e, xa, xb, atol, rtol):  # pragma: no cover - compiled
     """RMS norm of ``e`` weighted by ``atol + rtol * max(|xa|, |xb|)``."""
     n = e.shape[0]
@@ -375,6 +378,7 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
     return status
 
 
+@njit
 def keep_step_after_split(ctl, h_keep):  # pragma: no cover - compiled
     """After a tick's last piece, cut short by the tick end after a split (an input edge inside the tick),
     the next tick starts from the step size the error control had before that piece (``h_keep``), not
