@@ -249,19 +249,17 @@ class ValveModel:
         raise NotImplementedError
 
     def rest_state(self, u: np.ndarray | None = None) -> np.ndarray:
-        """State after ``settle_time`` at constant inputs ``u`` from the guess.
+        """State after ``settle_time`` at constant inputs ``u`` (default: the defaults) from the guess.
 
-        Computed once per input vector with the model's own stepper and kept.
+        The stepper layer settles it (:func:`valve_emulators.stepper.settle`);
+        kept here once per input vector.
         """
-        from ..stepper import FixedRateStepper
+        from ..stepper.fixed_rate import settle
 
         u = self.default_inputs() if u is None else np.asarray(u, dtype=np.float64)
         key = u.tobytes()
         if key not in self._rest_cache:
-            guess = self.initial_guess(u)
-            stepper = FixedRateStepper(self, self.default_rate_hz, state=guess, inputs=u, rest_state=guess)
-            stepper.run(int(round(self.settle_time * self.default_rate_hz)))
-            self._rest_cache[key] = stepper.state.copy()
+            self._rest_cache[key] = settle(self, u)
         return self._rest_cache[key].copy()
 
     # -- operating regimes (used by the gap diagnosis) ------------------------

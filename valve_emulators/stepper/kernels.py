@@ -1,0 +1,47 @@
+"""The compiled kernels of one model class: the stepper's templates specialised for it.
+
+:func:`kernels_for` binds the free names of the templates (:func:`valve_emulators.jit.template`) to
+one model's compiled ``rhs`` and ``output``: ``trbdf2``'s ``jacobian``, ``newton_stage`` and
+``integrate``, then the loops built on ``integrate`` (``ticks.run_ticks``, what ``simulate`` runs;
+``realtime.rt_chunk``, the real-time loop). Each copy is compiled once per class and cached on disk.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from .. import jit
+from . import realtime as _rt
+from . import trbdf2 as _t
+from .ticks import run_ticks as _run_ticks
+
+
+@dataclass
+class Kernels:
+    """The compiled functions of one model class."""
+
+    integrate: Any
+    run_ticks: Any
+    rt_chunk: Any
+    output: Any
+    rhs: Any
+
+
+_KERNELS: dict[type, Kernels] = {}
+
+
+def kernels_for(model_cls: type) -> Kernels:
+    """Compile (or fetch from the on-disk cache) the stepper for a model class."""
+    ker = _KERNELS.get(model_cls)
+    if ker is None:
+        tag = f"{model_cls.__module__.rsplit('.', 1)[-1]}_{model_cls.__name__}"
+        rhs = model_cls.rhs
+        jac = jit.specialise(_t.jacobian, tag, rhs=rhs)
+        newton = jit.specialise(_t.newton_stage, tag, rhs=rhs)
+        integ = jit.specialise(_t.integrate, tag, rhs=rhs, jacobian=jac, newton_stage=newton)
+        run = jit.specialise(_run_ticks, tag, integrate=integ, output=model_cls.output)
+        chunk = jit.specialise(_rt.rt_chunk, tag, integrate=integ, output=model_cls.output)
+        ker = Kernels(integ, run, chunk, model_cls.output, rhs)
+        _KERNELS[model_cls] = ker
+    return ker
