@@ -4,6 +4,12 @@
 numba external functions (resolved from the C library already in the
 process), so a compiled real-time loop sleeps and ticks without the GIL. The
 clock is the same as Python's ``time.monotonic_ns()``.
+
+:func:`virtual_now_ns` and :func:`virtual_sleep_until_ns` are a test clock
+with the same signatures: the real-time loop compiled with them
+(:func:`~valve_emulators.stepper.kernels.Kernels.virtual_clock_chunk`) runs on
+a virtual instant kept in its ``timespec`` array, so a test decides when the
+loop wakes and how long a tick takes.
 """
 
 from __future__ import annotations
@@ -47,3 +53,18 @@ def sleep_until_ns(timespec, deadline_ns):
     timespec[0] = deadline_ns // 1_000_000_000
     timespec[1] = deadline_ns % 1_000_000_000
     return _clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, _data_pointer(timespec), _data_pointer(timespec))
+
+
+@njit
+def virtual_now_ns(clock):
+    """The virtual instant ``clock[0]`` (ns), after advancing it by ``clock[1]`` ns (what a reading costs)."""
+    clock[0] += clock[1]
+    return clock[0]
+
+
+@njit
+def virtual_sleep_until_ns(clock, deadline_ns):
+    """Sleep on the virtual clock: it jumps to ``deadline_ns`` unless it is already past it."""
+    if clock[0] < deadline_ns:
+        clock[0] = deadline_ns
+    return 0

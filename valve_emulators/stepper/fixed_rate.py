@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -238,7 +238,8 @@ class FixedRateStepper:
 
     def realtime_chunk(self, clock: np.ndarray, t_base: float, inbox: _rt.Inbox, hist: np.ndarray,
                        timespec: np.ndarray, watched: np.ndarray | None = None, safe: np.ndarray | None = None,
-                       outputs: _rt.OutputRing | None = None, transmitter: Transmitter | None = None) -> int:
+                       outputs: _rt.OutputRing | None = None, transmitter: Transmitter | None = None,
+                       kernel: Any = None) -> int:
         """Run grid ticks on the CLOCK_MONOTONIC grid in ``clock`` until ``CK_STOP`` or ``CK_K_END``, without the GIL.
 
         Tick ``k`` of the grid is model time ``t_base + [k, k+1] dt``; late
@@ -248,7 +249,8 @@ class FixedRateStepper:
         statistics to ``clock`` and ``hist``; the armed frames of ``transmitter``
         leave from the loop (:mod:`.transmit`). See
         :mod:`valve_emulators.stepper.realtime`. Afterwards :attr:`time` is
-        ``t_base + clock[CK_K] dt``.
+        ``t_base + clock[CK_K] dt``. ``kernel``: the compiled loop to run
+        (default: on CLOCK_MONOTONIC; tests: :meth:`.kernels.Kernels.virtual_clock_chunk`).
         """
         n_in, n_out = len(self.u), len(self._y)
         if watched is None:
@@ -260,7 +262,7 @@ class FixedRateStepper:
         if transmitter is None:
             transmitter = _NO_FRAMES
         snap, snap_i = self._replay_snapshot(clock, t_base)
-        rc = self._k.rt_chunk(
+        rc = (self._k.rt_chunk if kernel is None else kernel)(
             self.x, self.u, self._p, self._ctl, self._atol, self._xscale, self._jac, self._lu, self._piv,
             self._work, self._stats, clock, float(t_base), self.dt, inbox.time_ns, inbox.index,
             inbox.value, inbox.counters, self._rest, hist, timespec, watched, safe, outputs.values, outputs.time,

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .. import jit
+from . import clock as _clock
 from . import realtime as _rt
 from . import trbdf2 as _t
 from .ticks import run_ticks as _run_ticks
@@ -26,6 +27,19 @@ class Kernels:
     rt_chunk: Any
     output: Any
     rhs: Any
+    tag: str = ""
+    _virtual: Any = None
+
+    def virtual_clock_chunk(self) -> Any:
+        """``rt_chunk`` on the virtual clock of :mod:`.clock` (compiled on first use; for tests).
+
+        Its ``timespec`` argument is the clock: ``[now_ns, ns each reading costs]``.
+        """
+        if self._virtual is None:
+            self._virtual = jit.specialise(_rt.rt_chunk, f"{self.tag}_virtual_clock", integrate=self.integrate,
+                                           output=self.output, monotonic_ns=_clock.virtual_now_ns,
+                                           sleep_until_ns=_clock.virtual_sleep_until_ns)
+        return self._virtual
 
 
 _KERNELS: dict[type, Kernels] = {}
@@ -41,7 +55,8 @@ def kernels_for(model_cls: type) -> Kernels:
         newton = jit.specialise(_t.newton_stage, tag, rhs=rhs)
         integ = jit.specialise(_t.integrate, tag, rhs=rhs, jacobian=jac, newton_stage=newton)
         run = jit.specialise(_run_ticks, tag, integrate=integ, output=model_cls.output)
-        chunk = jit.specialise(_rt.rt_chunk, tag, integrate=integ, output=model_cls.output)
-        ker = Kernels(integ, run, chunk, model_cls.output, rhs)
+        chunk = jit.specialise(_rt.rt_chunk, tag, integrate=integ, output=model_cls.output,
+                               monotonic_ns=_clock.monotonic_ns, sleep_until_ns=_clock.sleep_until_ns)
+        ker = Kernels(integ, run, chunk, model_cls.output, rhs, tag)
         _KERNELS[model_cls] = ker
     return ker

@@ -65,7 +65,6 @@ import time
 import numpy as np
 
 from ..jit import FreeName, njit, template
-from .clock import monotonic_ns, sleep_until_ns  # noqa: F401  (globals of the template)
 from .ticks import EVENT_EPS
 from .transmit import transmit
 from .trbdf2 import CTL_H, FAILED, OK, keep_step_after_split
@@ -128,9 +127,12 @@ LAG_BINS_PER_TICK = 64
 RING = 4096
 OUT_RING = 256
 
-#: bound per model by ``kernels_for``: its ``integrate`` (``trbdf2``) and its ``output``
+#: bound per model by ``kernels_for``: its ``integrate`` (``trbdf2``) and its ``output``; and the clock the
+#: loop reads and sleeps on: CLOCK_MONOTONIC (:mod:`.clock`), or a virtual one in tests (:func:`.clock.virtual_clock`)
 integrate = FreeName("integrate")
 output = FreeName("output")
+monotonic_ns = FreeName("monotonic_ns")
+sleep_until_ns = FreeName("sleep_until_ns")
 
 
 @njit
@@ -142,7 +144,7 @@ def _account(rc, worst, x, x_rest, clock):  # pragma: no cover - compiled
     return rc if rc > worst else worst
 
 
-@template("integrate", "output")
+@template("integrate", "output", "monotonic_ns", "sleep_until_ns")
 def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_base, dt,
              ev_ns, ev_idx, ev_val, ev_ctr, x_rest, hist, ts, watched, safe, obuf, otime,
              snap, snap_i, tx_ints, tx_sigs, tx_data):  # pragma: no cover
