@@ -262,6 +262,61 @@ def test_the_output_thread_runs_at_the_priority_its_runtimes_ask_for_while_it_se
     out.remove(out._served[0])
 
 
+def _fifo_allowed() -> bool:
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except (OSError, AttributeError):
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
+@pytest.mark.skipif(not _fifo_allowed(), reason="SCHED_FIFO not permitted here (no CAP_SYS_NICE)")
+def test_the_python_threads_of_a_real_time_process_leave_the_normal_class_and_come_back():
+    """Every Python thread in the normal class goes to SCHED_FIFO (none is left to hold the GIL while starved,
+    a feeder waiting behind it); a thread already real-time keeps its priority; restore puts them back."""
+    import os
+    import threading
+
+    from valve_emulators.process import fifo_python_threads, restore_scheduling
+
+    release = threading.Event()
+    started = threading.Barrier(3)
+
+    def idle(priority: int) -> None:
+        if priority:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        started.wait()
+        release.wait()
+
+    normal = threading.Thread(target=idle, args=(0,), daemon=True)
+    feeder = threading.Thread(target=idle, args=(48,), daemon=True)
+    normal.start()
+    feeder.start()
+    started.wait()
+    try:
+        moved = fifo_python_threads(40)
+        tids = {tid for tid, _, _ in moved}
+        assert {threading.main_thread().native_id, normal.native_id} <= tids
+        assert feeder.native_id not in tids
+        for t, prio in ((normal, 40), (threading.main_thread(), 40), (feeder, 48)):
+            assert os.sched_getscheduler(t.native_id) == os.SCHED_FIFO
+            assert os.sched_getparam(t.native_id).sched_priority == prio
+        assert fifo_python_threads(40) == [], "nothing left in the normal class"
+        restore_scheduling(moved)
+        assert os.sched_getscheduler(normal.native_id) == os.SCHED_OTHER
+        assert os.sched_getscheduler(threading.main_thread().native_id) == os.SCHED_OTHER
+        assert os.sched_getscheduler(feeder.native_id) == os.SCHED_FIFO
+    finally:
+        restore_scheduling(moved if "moved" in locals() else [])
+        release.set()
+        normal.join(timeout=5.0)
+        feeder.join(timeout=5.0)
+    assert fifo_python_threads(0) == []
+
+
 def test_the_runtimes_of_a_process_share_one_output_thread_and_each_gets_its_rate(brake):
     """Two valves at 100 and 50 Hz hand-overs: one thread serves both; a stopped one is no longer served."""
     import threading

@@ -68,7 +68,7 @@ from ..can.mapping import MappingError
 from ..models import create, model_class
 from ..params import NODE_SETTINGS, PHYSICS, ParameterError
 from ..params import Parameter as ModelParameter
-from ..process import feeder_priority
+from ..process import PYTHON_THREADS_BELOW, feeder_priority, fifo_python_threads
 from ..rig.supervisor import die_with_supervisor
 from ..runtime import DEFAULT_MAX_CATCH_UP_S, ValveRuntime
 from .messages import QOS_OVERRIDES, input_qos, message_type, output_qos, scalar_message
@@ -225,6 +225,8 @@ class ValveNode(Node):
         # ROS time minus monotonic time: stamps are the ROS time of the wall instant a model time stands for
         self._ros_minus_monotonic = self.get_clock().now().nanoseconds * 1e-9 - time.monotonic()
         self.can = None
+        #: the class of the process's other Python threads (``main`` sets it when the process is the node's own)
+        self.python_threads_scheduling = ""
         self.runtime.start()
         self._start_can()
         self.get_logger().info(
@@ -349,6 +351,8 @@ class ValveNode(Node):
         values["process_cpu_percent"] = f"{100.0 * (cpu - self._cpu_mark[1]) / max(now - self._cpu_mark[0], 1e-9):.4g}"
         self._cpu_mark = (now, cpu)
         values["subscribed_outputs"] = str(sum(self._pubs.live))
+        if self.python_threads_scheduling:
+            values["python_threads_scheduling"] = self.python_threads_scheduling
         if self.publish_errors:
             values["last_publish_error"] = self._last_publish_error
             level = max(level, 2)
@@ -450,6 +454,11 @@ def main(valve: str, argv: list[str] | None = None) -> int:
     node = None
     try:
         node = ValveNode(valve)
+        # this process is the node's own: its Python threads (the executor, CAN supervision) go to
+        # SCHED_FIFO under the feeders, which share the GIL with them (process.fifo_python_threads)
+        below = feeder_priority(node.runtime.realtime_priority, PYTHON_THREADS_BELOW)
+        moved = fifo_python_threads(below)
+        node.python_threads_scheduling = f"SCHED_FIFO {below} ({len(moved)} threads)" if moved else "SCHED_OTHER"
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()

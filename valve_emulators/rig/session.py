@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..process import restore_scheduling
 from .config import RigSpec
 from .supervisor import Supervisor, can_bus_of, in_node_namespaces
 
@@ -77,6 +78,7 @@ class RigSession:
         self.bridge_thread: Any = None
         self.monitor: Any = None
         self._ecu: Any = None
+        self._moved_threads: list[tuple[int, int, int]] = []  # open_ecu's, put back by stop
         n = len(rig.valves)
         if one_process:
             self.description = (f"{n} valve nodes in this process (one ROS context), each its own CAN endpoint "
@@ -129,6 +131,8 @@ class RigSession:
         if ecu is not None:
             ecu.close()
             ecu.bus.shutdown()
+        restore_scheduling(self._moved_threads)
+        self._moved_threads = []
         if self.monitor is not None:
             self.monitor.close()
             self.monitor = None
@@ -161,15 +165,19 @@ class RigSession:
 
         Its sending thread runs at :meth:`ecu_priority` (a real ECU does not share the valves' CPU), and
         this process hands the GIL over within 0.2 ms (the ECU's receive thread decodes every status
-        frame), as a valve node's does.
+        frame), as a valve node's does; the process's other Python threads (this one, the diagnostics
+        monitor, valve nodes hosted here) run at ``SCHED_FIFO`` 5 below the ECU until :meth:`stop`, so none
+        of them holds the GIL while starved (:func:`~valve_emulators.process.fifo_python_threads`).
         """
         from ..can.ecu import EcuEmulator
+        from ..process import feeder_priority, fifo_python_threads
         from .host import SWITCH_INTERVAL_S
 
         options = {"realtime_priority": self.ecu_priority(), **ecu_options}
         if options["realtime_priority"] > 0:
             sys.setswitchinterval(SWITCH_INTERVAL_S)
         self._ecu = EcuEmulator(self.open_bus(), self.config, **options)
+        self._moved_threads += fifo_python_threads(feeder_priority(options["realtime_priority"], 5))
         return self._ecu
 
     def ecu_priority(self) -> int:
