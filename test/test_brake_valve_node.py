@@ -186,3 +186,17 @@ def test_params_file_sets_rate_and_physics(tmp_path):
     finally:
         probe.close()
         assert node.stop() == 0, node.output()
+
+
+@pytest.mark.ros
+def test_an_integer_for_a_double_parameter_is_a_message_and_exit_2_not_a_traceback(tmp_path):
+    """``-p rate_hz:=500`` (ROS types it INTEGER) used to end the node in rclpy's InvalidParameterTypeException."""
+    import subprocess
+
+    from valve_emulators.rig.supervisor import executable
+
+    for arg, hint in (("rate_hz:=500", "-p rate_hz:=500.0"), ("physics.D4:=abc", "-p physics.D4:=1.0")):
+        done = subprocess.run([*executable("brake_valve_node"), "--ros-args", "-r", "__ns:=/int_param_test", "-p", arg],
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode == 2, done.stderr
+        assert "Traceback" not in done.stderr and hint in done.stderr, done.stderr

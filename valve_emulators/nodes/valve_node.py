@@ -57,6 +57,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -156,7 +157,7 @@ class ValveNode(Node):
                 default = base_cls.default_rate_hz
             if default is None:
                 default = _NODE_DEFAULTS[name]
-            self.declare_parameter(name, float(default), ParameterDescriptor(
+            self._declare(name, float(default), ParameterDescriptor(
                 type=ParameterType.PARAMETER_DOUBLE, description=desc,
                 floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]))
         for name, (desc, default) in _CAN_PARAMETERS.items():
@@ -172,11 +173,11 @@ class ValveNode(Node):
             desc = f"[{par.unit}] {par.source}"
             value = par.value
             if isinstance(value, list):
-                declared = self.declare_parameter(full, [float(v) for v in value], ParameterDescriptor(
+                declared = self._declare(full, [float(v) for v in value], ParameterDescriptor(
                     type=ParameterType.PARAMETER_DOUBLE_ARRAY, description=desc)).value
                 overrides[pname] = list(declared)
             else:
-                declared = self.declare_parameter(full, float(value), ParameterDescriptor(
+                declared = self._declare(full, float(value), ParameterDescriptor(
                     type=ParameterType.PARAMETER_DOUBLE, description=desc)).value
                 overrides[pname] = float(declared)
         self._overrides = overrides
@@ -232,6 +233,21 @@ class ValveNode(Node):
         self.get_logger().info(
             f"{model.title}: {self.runtime.rate_hz:g} Hz, inputs {model.input_names()}, "
             f"outputs {model.output_names()}" + (f"; CAN {self.can.describe()}" if self.can else ""))
+
+    def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor) -> Parameter:
+        """``declare_parameter``; a value of the wrong type given at start (``-p rate_hz:=500``, an integer
+        for a double) is a :class:`ParameterError` that says how to write it, not a traceback."""
+        try:
+            return self.declare_parameter(name, default, descriptor)
+        except InvalidParameterTypeException:
+            value = getattr(getattr(self, "_parameter_overrides", {}).get(name), "value", None)
+            if descriptor.type == ParameterType.PARAMETER_DOUBLE:
+                kind, example = "a double", f"{float(value)!r}" if isinstance(value, int) else "1.0"
+            else:
+                kind, example = "a list of doubles", "[1.0, 2.0]"
+            how = "write it with a decimal point" if isinstance(value, (int, list)) else "give a number"
+            raise ParameterError(f"parameter {name} must be {kind}, got {value!r}: {how}, "
+                                 f"e.g. -p {name}:={example}") from None
 
     # -- the HIL path ----------------------------------------------------------------
     def _start_can(self) -> None:
