@@ -234,3 +234,13 @@ def test_the_fast_frame_layout_packs_and_unpacks_exactly_as_cantools():
                                                           padding=False)), (frame.name, physical)
                 assert layout.decode_raw(data) == dict(frame.message.decode(data, decode_choices=False,
                                                                             scaling=False))
+
+
+def test_a_sender_keeps_a_frames_cycle_and_repeats_one_without_a_cycle_every_10_ms(config):
+    import dataclasses
+
+    from valve_emulators.can.mapping import DEFAULT_SEND_PERIOD_S
+
+    command = config.instances[0].command
+    assert command.send_period_s == command.cycle_s
+    assert dataclasses.replace(command, cycle_s=None).send_period_s == DEFAULT_SEND_PERIOD_S == 0.01

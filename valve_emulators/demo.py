@@ -518,7 +518,7 @@ def _run_over_can(scripts: list[Script], duration: float, tick: float, log_dir: 
         live.end()
         sent, statuses = ecu.records()
         elapsed = time.monotonic() - t0
-        shares = [f"{ns} {len(v) * (config.instance(ns).command.cycle_s or 0.01) / elapsed:.1%}"
+        shares = [f"{ns} {len(v) * config.instance(ns).command.send_period_s / elapsed:.1%}"
                   for ns, v in sent.items()]
         print(f"ECU ({ecu.scheduling}): command frames at this share of their DBC cycle: {', '.join(shares)}",
               flush=True)

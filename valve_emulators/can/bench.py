@@ -158,7 +158,7 @@ def measure_latency(ecu: EcuEmulator, probe: _Probe, inst: InstanceConfig,
     signal = spec.get("input") or inst.command.signals[0].topic
     low, high = float(spec.get("low", 0.0)), float(spec.get("high", 0.0))
     settle = float(spec.get("settle_s", 0.3))
-    cycle = inst.command.cycle_s or 0.01
+    cycle = inst.command.send_period_s
     out: list[tuple[float, bool, float]] = []
     unsteady = 0
     level = low

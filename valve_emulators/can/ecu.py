@@ -310,7 +310,7 @@ class EcuEmulator:
         with self._lock:
             for inst in self.config.instances:
                 frames = self.encoders[inst.namespace].frames()
-                task = self.bus.send_periodic(self._messages(inst.namespace, frames), inst.command.cycle_s or 0.01)
+                task = self.bus.send_periodic(self._messages(inst.namespace, frames), inst.command.send_period_s)
                 self._periodic[inst.namespace] = (task, frames)
 
     def start(self, profile: Profile | None = None, rate_scale: float = 1.0) -> None:
@@ -347,7 +347,7 @@ class EcuEmulator:
         timer_slack_1us()
         self.scheduling = fifo_this_thread(self.realtime_priority)
         insts = self.config.instances
-        periods = [(inst.command.cycle_s or 0.01) / rate_scale for inst in insts]
+        periods = [inst.command.send_period_s / rate_scale for inst in insts]
         nxt = [self.t0] * len(insts)
         while not self._stop.is_set():
             now = time.monotonic()

@@ -65,6 +65,10 @@ class MappingError(ValueError):
     """The mapping file is unusable (the message names the entry)."""
 
 
+#: the period an ECU emulator sends a frame without a cycle at
+DEFAULT_SEND_PERIOD_S = 0.01
+
+
 @dataclass
 class FrameConfig:
     """One frame of one instance: DBC message, actual ID, E2E profile, signals."""
@@ -79,6 +83,12 @@ class FrameConfig:
     @property
     def name(self) -> str:
         return self.message.name
+
+    @property
+    def send_period_s(self) -> float:
+        """The period a sender of this frame keeps: its cycle (DBC ``GenMsgCycleTime`` or the mapping's), else
+        10 ms (a command frame without a cycle is sent when it changes; an emulated ECU still repeats it)."""
+        return self.cycle_s or DEFAULT_SEND_PERIOD_S
 
     @property
     def label(self) -> str:

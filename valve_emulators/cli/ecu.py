@@ -158,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
     if args.replay:
         return _replay(args, ecu, inst, config, bus, rig, recorder)
     print(f"{inst.namespace} ({inst.valve}): {inst.command.name} {inst.command.label} every "
-          f"{(inst.command.cycle_s or 0.01) * 1e3:g} ms; status {statuses}; "
+          f"{inst.command.send_period_s * 1e3:g} ms; status {statuses}; "
           f"{args.profile} of {signal} [{spec.unit}] {base[signal]:g} -> {target:g}")
     if args.profile == "hold":  # nothing changes: python-can's cyclic task (the broadcast manager on SocketCAN)
         if args.write_sent:
