@@ -66,16 +66,12 @@ def fifo_python_threads(priority: int) -> list[tuple[int, int, int]]:
     The feeders of a real-time thread (CAN receive, output) run at ``SCHED_FIFO``
     but need the GIL, and every Python thread of the process takes it: a thread
     in the normal class that holds it while the machine's real-time threads fill
-    both cores is not scheduled again for milliseconds, and the feeder waits with
-    it (priority inversion through the GIL). Measured in the six-valve rig on
-    ``udp_loopback`` (2 cores, 90 s soaks side by side): a command frame reached
-    its valve's inbox 160-290 us after its kernel receive stamp at the median,
-    1.9-4.2 ms at p99, 6-10 ms at p99.9, and 36 % of the EPVA's commands came after
-    their tick had run (replayed); with the node processes' Python threads at
-    ``SCHED_FIFO`` 40: 110-290 us, 0.33-0.73 ms, 0.8-2 ms, 14 %. The main thread (the
-    ROS executor) and the CAN supervision thread are the ones that were left in
-    the normal class; threads they start later inherit the class. Threads of the
-    process that never take the GIL (DDS, BLAS) are not touched. 0: nothing.
+    the cores is not scheduled again for milliseconds, and the feeder waits with
+    it (priority inversion through the GIL; measured in docs/realtime.md,
+    "Re-measured 2026-12-22 morning"). In a node process the main thread (the ROS
+    executor) and the CAN supervision thread are the ones left in the normal
+    class; threads they start later inherit the class. Threads of the process
+    that never take the GIL (DDS, BLAS) are not touched. 0: nothing.
 
     Returns what it changed, ``(native id, policy, priority)`` before, for
     :func:`restore_scheduling` (a process that hosts the rig only for a while).
