@@ -176,6 +176,7 @@ class ValveRuntime:
                      inputs: np.ndarray) -> FixedRateStepper:
         rest = model.rest_state(model.fail_safe_inputs(inputs))
         stepper = FixedRateStepper(model, rate_hz, state=state, inputs=inputs, rest_state=rest)
+        stepper.use_column_groups()  # the real-time loop's Jacobians: a right-hand side per column group
         stepper.warm_up()
         return stepper
 
@@ -297,6 +298,10 @@ class ValveRuntime:
 
     def stage_model(self, model: ValveModel) -> None:
         """Swap in a model with new parameters within a tick (state kept)."""
+        from .stepper import kernels_for
+        from .stepper.sparsity import column_groups
+
+        column_groups(model, kernels_for(type(model)).rhs, model.parameter_vector())  # here, not in the tick
         with self._lock:
             self._staged_model = model
             self._clock[rt.CK_STOP] = 1
@@ -656,6 +661,10 @@ class ValveRuntime:
             "solver_resets": self.resets,
             "rest_resets": self.rest_resets,
             "solver_substeps": stats.accepted,
+            # right-hand sides per Jacobian (column groups; the states if one by one) and the sparse Jacobians
+            # that met a dependence outside their pattern (then one by one)
+            "jacobian_evaluations_per_jacobian": self.stepper.jacobian_groups,
+            "jacobian_pattern_misses": stats.pattern_misses,
             "solver_rejected_substeps": stats.rejected,
             "model_time_s": self.model_time(),
             # the wall-clock (time.time) instant of grid index 0 and the tick: every tick ends on

@@ -86,6 +86,7 @@ class TickStats:
     forced: int = 0
     failed: int = 0
     resets: int = 0
+    pattern_misses: int = 0  # sparse Jacobians that met a dependence outside the pattern (then dense)
     extra: dict = field(default_factory=dict)
 
 
@@ -150,6 +151,7 @@ class FixedRateStepper:
         self._snap_i = np.zeros((_rt.REPLAY_TICKS, _rt.SN_SIZE), dtype=np.int64)
         self._chunk_end: tuple[np.ndarray, np.ndarray, int, int, float] | None = None
         self._resets = 0
+        self._grouped = False
         self.time = 0.0
         self._tick_index = 0
         self._t0 = 0.0
@@ -181,6 +183,26 @@ class FixedRateStepper:
     def set_parameters(self, vector: np.ndarray) -> None:
         self._p = np.array(vector, dtype=np.float64)
         self._ctl[_t.CTL_JAC_OK] = 0.0
+        if self._grouped:
+            self.use_column_groups()
+
+    def use_column_groups(self) -> int:
+        """Jacobians one right-hand side per column group (:mod:`.sparsity`; the same numbers, fewer
+        evaluations) from now on, for this parameter vector; returns the number of groups (0: one per column)."""
+        from .sparsity import column_groups
+
+        groups, rows = column_groups(self.model, self._k.rhs, self._p)
+        self._work[_t._GROUP:] = rows
+        self._ctl[_t.CTL_NGROUPS] = groups
+        self._ctl[_t.CTL_JAC_COUNT] = 0.0
+        self._grouped = True
+        return groups
+
+    @property
+    def jacobian_groups(self) -> int:
+        """Right-hand sides per Jacobian now: the column groups, or the states (columns one by one)."""
+        groups = int(self._ctl[_t.CTL_NGROUPS])
+        return groups if groups > 0 else len(self.x)
 
     # -- stepping --------------------------------------------------------------
     def advance(self, t_end: float, u: np.ndarray | None = None) -> int:
@@ -342,7 +364,7 @@ class FixedRateStepper:
             accepted=int(s[_t.ST_ACCEPTED]), rejected=int(s[_t.ST_REJECTED]),
             newton_failures=int(s[_t.ST_NEWTON_FAIL]), jacobians=int(s[_t.ST_JAC_EVALS]),
             rhs_evaluations=int(s[_t.ST_RHS_EVALS]), forced=int(s[_t.ST_FORCED]),
-            failed=int(s[_t.ST_FAILED]), resets=self._resets,
+            failed=int(s[_t.ST_FAILED]), resets=self._resets, pattern_misses=int(s[_t.ST_PATTERN_MISSES]),
         )
 
     def reset_stats(self) -> None:

@@ -68,7 +68,7 @@ from ..jit import njit
 from .clock import monotonic_ns, sleep_until_ns  # noqa: F401  (globals of the template)
 from .ticks import EVENT_EPS
 from .transmit import transmit
-from .trbdf2 import CTL_H, FAILED, OK
+from .trbdf2 import CTL_H, FAILED, OK, WORK_ROWS
 
 # int64 ``clock`` vector shared with Python
 CK_ORIGIN = 0  # ns (CLOCK_MONOTONIC) of grid instant 0, the wall instant of model time t_base
@@ -151,7 +151,7 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
     n_ctl = ctl.shape[0]
     nbins = hist.shape[1]
     n_snap = snap.shape[0]
-    n_work = work.shape[0]
+    n_work = WORK_ROWS  # the solver's rows (the sparse Jacobian's after them do not change in a tick)
     worst = OK
     eps = EVENT_EPS * dt
     while clock[CK_STOP] == 0 and (clock[CK_K_END] < 0 or clock[CK_K] < clock[CK_K_END]):

@@ -52,7 +52,9 @@ CTL_JAC_OK = 5  # 1.0 while the stored Jacobian may be re-used
 CTL_H_LU = 6  # the h that the stored LU factors belong to (0 = none)
 CTL_JAC_AGE = 7  # accepted steps since the Jacobian was evaluated
 CTL_H_MAX = 8  # largest sub-step (0 = the whole interval)
-CTL_SIZE = 9
+CTL_NGROUPS = 9  # column groups of a sparse Jacobian (work rows below); 0: every column on its own
+CTL_JAC_COUNT = 10  # Jacobians since the last one checked against the sparsity pattern
+CTL_SIZE = 11
 
 # Layout of the int64 ``stats`` counters (cumulative; Python resets them).
 ST_ACCEPTED = 0
@@ -62,7 +64,8 @@ ST_JAC_EVALS = 3
 ST_RHS_EVALS = 4
 ST_FORCED = 5  # sub-steps accepted without error test because of the cap
 ST_FAILED = 6  # calls that failed and restored the starting state
-ST_SIZE = 7
+ST_PATTERN_MISSES = 7  # a checked Jacobian had a non-zero outside the pattern: columns one by one since
+ST_SIZE = 8
 
 # Return codes of :func:`integrate`.
 OK = 0
@@ -73,9 +76,21 @@ JAC_MAX_AGE = 50
 NEWTON_KAPPA = 0.05  # Newton stops when the estimated error < KAPPA * tol
 FORCED_STEPS = 4  # after the cap, at most this many equal forced sub-steps
 
-# Work-array rows.
+# Work-array rows: the solver's (kept in a replay's snapshot), then the sparse Jacobian's (see ``jacobian``)
 _F0, _Z, _FZ, _Y, _FY, _C, _DX, _TMP, _ERR, _X0, _XP = range(11)
 WORK_ROWS = 11
+_JX = WORK_ROWS  # the state a Jacobian is taken at
+_JD = WORK_ROWS + 1  # each column's difference step
+_GROUP = WORK_ROWS + 2  # the group of each column
+_MAP0 = WORK_ROWS + 3  # n rows: row g, entry i = the column of group g that row i depends on, or -1
+# then n rows: the pattern (row i, entry j = 1 where f_i may depend on x_j)
+#: every this many Jacobians of a sparse one is taken column by column and checked against the pattern
+JAC_CHECK_EVERY = 16
+
+
+def workspace_rows(n: int) -> int:
+    """Rows of the ``work`` array of an ``n``-state model."""
+    return WORK_ROWS + 3 + 2 * n
 
 
 def lu_factor(a, piv):  # pragma: no cover - compiled
@@ -144,10 +159,51 @@ def error_norm(e, xa, xb, atol, rtol):  # pragma: no cover - compiled
 # ---------------------------------------------------------------------------
 
 
-def jacobian(t, x, u, p, f0, jac, xscale, tmp, stats):  # pragma: no cover
-    """Forward-difference Jacobian ``jac[i, j] = d f_i / d x_j`` at ``(t, x)``."""
+def jacobian(t, x, u, p, f0, jac, xscale, tmp, work, ctl, stats):  # pragma: no cover
+    """Forward-difference Jacobian ``jac[i, j] = d f_i / d x_j`` at ``(t, x)``.
+
+    With ``ctl[CTL_NGROUPS]`` = G > 0 the columns are perturbed G groups at
+    a time (Curtis, Powell & Reid, J. Inst. Maths Applics 13 (1974) 117-119):
+    no two columns of a group share a row of the sparsity pattern in
+    ``work``, so each entry comes out of one right-hand side per group, the
+    same number to the bit as column by column (each column keeps its own
+    step; a row reads only its one column of the group). Every
+    :data:`JAC_CHECK_EVERY`-th Jacobian is taken column by column and
+    checked against the pattern: a non-zero outside it switches the
+    grouping off for good (``stats[ST_PATTERN_MISSES]``), so a pattern that
+    missed a dependence costs at most that many approximate Jacobians.
+    """
     n = x.shape[0]
     sq = math.sqrt(2.220446049250313e-16)
+    groups = int(ctl[CTL_NGROUPS])
+    if groups > 0:
+        count = ctl[CTL_JAC_COUNT] + 1.0
+        ctl[CTL_JAC_COUNT] = 0.0 if count >= JAC_CHECK_EVERY else count
+        if count < JAC_CHECK_EVERY:
+            for j in range(n):
+                xj = x[j]
+                work[_JX, j] = xj
+                x[j] = xj + sq * max(abs(xj), xscale[j])
+                work[_JD, j] = x[j] - xj  # exactly representable increment, as below
+                x[j] = xj
+            for i in range(n):
+                for j in range(n):
+                    jac[i, j] = 0.0
+            for g in range(groups):
+                for j in range(n):
+                    if work[_GROUP, j] == g:
+                        x[j] = work[_JX, j] + work[_JD, j]
+                rhs(t, x, u, p, tmp)  # noqa: F821
+                for j in range(n):
+                    if work[_GROUP, j] == g:
+                        x[j] = work[_JX, j]
+                for i in range(n):
+                    c = int(work[_MAP0 + g, i])
+                    if c >= 0:
+                        jac[i, c] = (tmp[i] - f0[i]) / work[_JD, c]
+            stats[ST_JAC_EVALS] += 1
+            stats[ST_RHS_EVALS] += groups
+            return
     for j in range(n):
         xj = x[j]
         delta = sq * max(abs(xj), xscale[j])
@@ -159,6 +215,14 @@ def jacobian(t, x, u, p, f0, jac, xscale, tmp, stats):  # pragma: no cover
             jac[i, j] = (tmp[i] - f0[i]) / delta
     stats[ST_JAC_EVALS] += 1
     stats[ST_RHS_EVALS] += n
+    if groups > 0:
+        pattern = _MAP0 + n
+        for i in range(n):
+            for j in range(n):
+                if jac[i, j] != 0.0 and work[pattern + i, j] == 0.0:
+                    ctl[CTL_NGROUPS] = 0.0
+                    stats[ST_PATTERN_MISSES] += 1
+                    return
 
 
 def newton_stage(t, c, z, fz, u, p, dh, lu, piv, atol, rtol, maxit, dx, stats):  # pragma: no cover
@@ -267,7 +331,7 @@ def integrate(x, u, p, t0, t1, ctl, atol, xscale, jac, lu, piv, work, stats):  #
         rhs(t, x, u, p, f0)  # noqa: F821
         stats[ST_RHS_EVALS] += 1
         if ctl[CTL_JAC_OK] == 0.0:
-            jacobian(t, x, u, p, f0, jac, xscale, tmp, stats)
+            jacobian(t, x, u, p, f0, jac, xscale, tmp, work, ctl, stats)
             ctl[CTL_JAC_OK] = 1.0
             ctl[CTL_JAC_AGE] = 0.0
             ctl[CTL_H_LU] = 0.0
@@ -379,5 +443,5 @@ def new_workspace(n: int) -> dict[str, np.ndarray]:
         "jac": np.zeros((n, n)),
         "lu": np.zeros((n, n)),
         "piv": np.zeros(n, dtype=np.int64),
-        "work": np.zeros((WORK_ROWS, n)),
+        "work": np.zeros((workspace_rows(n), n)),
     }
