@@ -57,6 +57,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -68,7 +69,7 @@ from ..can.mapping import MappingError
 from ..models import create, model_class
 from ..params import NODE_SETTINGS, PHYSICS, ParameterError
 from ..params import Parameter as ModelParameter
-from ..process import feeder_priority
+from ..process import PYTHON_THREADS_BELOW, feeder_priority, fifo_python_threads
 from ..rig.supervisor import die_with_supervisor
 from ..runtime import DEFAULT_MAX_CATCH_UP_S, ValveRuntime
 from .messages import QOS_OVERRIDES, input_qos, message_type, output_qos, scalar_message
@@ -156,7 +157,7 @@ class ValveNode(Node):
                 default = base_cls.default_rate_hz
             if default is None:
                 default = _NODE_DEFAULTS[name]
-            self.declare_parameter(name, float(default), ParameterDescriptor(
+            self._declare(name, float(default), ParameterDescriptor(
                 type=ParameterType.PARAMETER_DOUBLE, description=desc,
                 floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]))
         for name, (desc, default) in _CAN_PARAMETERS.items():
@@ -172,11 +173,11 @@ class ValveNode(Node):
             desc = f"[{par.unit}] {par.source}"
             value = par.value
             if isinstance(value, list):
-                declared = self.declare_parameter(full, [float(v) for v in value], ParameterDescriptor(
+                declared = self._declare(full, [float(v) for v in value], ParameterDescriptor(
                     type=ParameterType.PARAMETER_DOUBLE_ARRAY, description=desc)).value
                 overrides[pname] = list(declared)
             else:
-                declared = self.declare_parameter(full, float(value), ParameterDescriptor(
+                declared = self._declare(full, float(value), ParameterDescriptor(
                     type=ParameterType.PARAMETER_DOUBLE, description=desc)).value
                 overrides[pname] = float(declared)
         self._overrides = overrides
@@ -225,11 +226,28 @@ class ValveNode(Node):
         # ROS time minus monotonic time: stamps are the ROS time of the wall instant a model time stands for
         self._ros_minus_monotonic = self.get_clock().now().nanoseconds * 1e-9 - time.monotonic()
         self.can = None
+        #: the class of the process's other Python threads (``main`` sets it when the process is the node's own)
+        self.python_threads_scheduling = ""
         self.runtime.start()
         self._start_can()
         self.get_logger().info(
             f"{model.title}: {self.runtime.rate_hz:g} Hz, inputs {model.input_names()}, "
             f"outputs {model.output_names()}" + (f"; CAN {self.can.describe()}" if self.can else ""))
+
+    def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor) -> Parameter:
+        """``declare_parameter``; a value of the wrong type given at start (``-p rate_hz:=500``, an integer
+        for a double) is a :class:`ParameterError` that says how to write it, not a traceback."""
+        try:
+            return self.declare_parameter(name, default, descriptor)
+        except InvalidParameterTypeException:
+            value = getattr(getattr(self, "_parameter_overrides", {}).get(name), "value", None)
+            if descriptor.type == ParameterType.PARAMETER_DOUBLE:
+                kind, example = "a double", f"{float(value)!r}" if isinstance(value, int) else "1.0"
+            else:
+                kind, example = "a list of doubles", "[1.0, 2.0]"
+            how = "write it with a decimal point" if isinstance(value, (int, list)) else "give a number"
+            raise ParameterError(f"parameter {name} must be {kind}, got {value!r}: {how}, "
+                                 f"e.g. -p {name}:={example}") from None
 
     # -- the HIL path ----------------------------------------------------------------
     def _start_can(self) -> None:
@@ -349,6 +367,8 @@ class ValveNode(Node):
         values["process_cpu_percent"] = f"{100.0 * (cpu - self._cpu_mark[1]) / max(now - self._cpu_mark[0], 1e-9):.4g}"
         self._cpu_mark = (now, cpu)
         values["subscribed_outputs"] = str(sum(self._pubs.live))
+        if self.python_threads_scheduling:
+            values["python_threads_scheduling"] = self.python_threads_scheduling
         if self.publish_errors:
             values["last_publish_error"] = self._last_publish_error
             level = max(level, 2)
@@ -450,6 +470,11 @@ def main(valve: str, argv: list[str] | None = None) -> int:
     node = None
     try:
         node = ValveNode(valve)
+        # this process is the node's own: its Python threads (the executor, CAN supervision) go to
+        # SCHED_FIFO under the feeders, which share the GIL with them (process.fifo_python_threads)
+        below = feeder_priority(node.runtime.realtime_priority, PYTHON_THREADS_BELOW)
+        moved = fifo_python_threads(below)
+        node.python_threads_scheduling = f"SCHED_FIFO {below} ({len(moved)} threads)" if moved else "SCHED_OTHER"
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
