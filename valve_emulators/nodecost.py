@@ -31,6 +31,7 @@ import sys
 import time
 from pathlib import Path
 
+from .cli.common import non_negative_float, positive_float
 from .models import create
 from .rig.supervisor import executable
 
@@ -104,8 +105,8 @@ def measure(argv: list[str], seconds: float, warmup: float, node_name: str | Non
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="valve-emulators bench node", description=__doc__.split("\n\n")[0])
     p.add_argument("--valves", default="brake_valve,epva", help="comma-separated valves")
-    p.add_argument("--seconds", type=float, default=20.0)
-    p.add_argument("--warmup", type=float, default=3.0)
+    p.add_argument("--seconds", type=positive_float, default=20.0)
+    p.add_argument("--warmup", type=non_negative_float, default=3.0)
     args = p.parse_args(argv)
     from .rig.status import DiagnosticsMonitor
 

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .bench import all_valves, machine_description, scenario
+from .cli.common import positive_float
 from .models import create
 from .simulate import signal_units, simulate, write_csv
 
@@ -99,8 +100,8 @@ def measure(valve: str, short: float = 2.0, long: float = 30.0, repeat: int = 2,
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="valve-emulators bench replay", description=__doc__.split("\n\n")[0])
     p.add_argument("valves", nargs="*", metavar="VALVE", help=f"valves (default: {', '.join(all_valves())})")
-    p.add_argument("--short", type=float, default=2.0, help="simulated seconds of the short run (default 2)")
-    p.add_argument("--long", type=float, default=30.0, help="simulated seconds of the long run (default 30)")
+    p.add_argument("--short", type=positive_float, default=2.0, help="simulated seconds of the short run (default 2)")
+    p.add_argument("--long", type=positive_float, default=30.0, help="simulated seconds of the long run (default 30)")
     p.add_argument("--repeat", type=int, default=2, help="runs of each, the best counts (default 2)")
     p.add_argument("--with", dest="variants", action="append", metavar="OPTIONS",
                    help="simulate options of one row per valve, e.g. --with='--every 10'; repeatable; '' is "

@@ -36,7 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from .rig.config import RigSpec, load_rig, parse_rig
+from .cli.common import fail, positive_float, positive_ints
+from .rig.config import RigError, RigSpec, load_rig, parse_rig
 
 DEFAULT_VALVES = ("brake_valve", "brake_valve", "ehpv", "ehpv", "servo_valve", "epva")
 LAG_GOAL_SHARE = 0.001  # p99.9 of the ticks within one tick of wall time
@@ -386,24 +387,28 @@ def main(argv: list[str]) -> int:
     from .rig.session import add_bus_option
 
     p = argparse.ArgumentParser(prog="valve-emulators bench soak", description=__doc__.split("\n\n")[0])
-    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--minutes", type=positive_float, default=10.0)
     p.add_argument("--rig", default=None, help="a rig file with a can: section (default: the six valves below)")
     p.add_argument("--valves", default=",".join(DEFAULT_VALVES), help="comma-separated valve names, one node each")
-    p.add_argument("--sample", type=float, default=10.0, help="seconds between samples")
+    p.add_argument("--sample", type=positive_float, default=10.0, help="seconds between samples")
     p.add_argument("--sweep", action="store_true", help="1, 2, ... copies of the valves: how many the machine holds")
-    p.add_argument("--copies", default="1,2", help="with --sweep: the copies to try (comma-separated)")
-    p.add_argument("--sweep-seconds", type=float, default=60.0)
+    p.add_argument("--copies", type=positive_ints, default=(1, 2),
+                   help="with --sweep: the copies to try (comma-separated)")
+    p.add_argument("--sweep-seconds", type=positive_float, default=60.0)
     add_bus_option(p)
     p.add_argument("--realtime-priority", type=int, default=50, metavar="N",
                    help="every node's real-time thread SCHED_FIFO at priority N (default 50, as the default rig; "
                    "without CAP_SYS_NICE it runs SCHED_OTHER and says so); 0: SCHED_OTHER")
     args = p.parse_args(argv)
     valves = tuple(v.strip() for v in args.valves.split(",") if v.strip())
+    try:
+        rig = load_rig(args.rig) if args.rig else soak_rig(valves, args.realtime_priority)
+    except RigError as exc:
+        return fail(str(exc))
     if args.sweep:
-        print(sweep(valves, tuple(int(c) for c in args.copies.split(",")), seconds=args.sweep_seconds,
+        print(sweep(valves, args.copies, seconds=args.sweep_seconds,
                     realtime_priority=args.realtime_priority, bus=args.bus))
         return 0
-    rig = load_rig(args.rig) if args.rig else soak_rig(valves, args.realtime_priority)
     floors: list[Any] = []
     samples, where = run_soak(rig, minutes=args.minutes, sample_s=args.sample, floors=floors, bus=args.bus)
     report = format_report(samples, args.minutes, where, floors)

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from ..cli.common import positive_float, positive_floats, positive_int
 from ..models import create
 from ..rig.config import instance_model
 from .ecu import EcuEmulator, StatusReading, command_defaults
@@ -54,10 +55,11 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="valve-emulators bench can", description=__doc__.split("\n\n")[0])
     p.add_argument("--rig", default="rig_default.yaml", help="rig file with a can: section (default: the default rig)")
     p.add_argument("--valves", default="", help="measure only these valves (comma-separated; all still run)")
-    p.add_argument("--samples", type=int, default=30, help="latency samples per valve")
+    p.add_argument("--samples", type=positive_int, default=30, help="latency samples per valve")
     add_bus_option(p)
-    p.add_argument("--fps", default="2000,4000,8000", help="offered command frame rates, frames/s")
-    p.add_argument("--seconds", type=float, default=2.0, help="seconds per throughput step")
+    p.add_argument("--fps", type=positive_floats, default=(2000.0, 4000.0, 8000.0),
+                   help="offered command frame rates, frames/s")
+    p.add_argument("--seconds", type=positive_float, default=2.0, help="seconds per throughput step")
     return p
 
 
@@ -293,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
             if node is not None and node.received > t_start:
                 delays[rv.namespace] = float(node.values.get("output_delay_mean_us", "nan")) * 1e-6
             rows.append((rv, inst, rate, signal, lat, unsteady, k, own))
-        for fps in [float(x) for x in args.fps.split(",") if x]:
+        for fps in args.fps:
             print(f"throughput: {fps:g} command frames/s offered for {args.seconds:g} s ...", flush=True)
             fps_rows.append(measure_throughput(ecu, session, fps, args.seconds))
     except RuntimeError as exc:

@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 from ..bench import all_valves, bench_valve, format_rows, machine_description, speedups
 from ..models import model_class
-from .common import fail
+from .common import fail, positive_float
 
 #: name -> "module:function(argv) -> int" (the CAN bridge and the rig add theirs)
 EXTRA_BENCHES: dict[str, str] = {
@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "tick, side by side in one run, on each valve's benchmark scenario.")
     p.add_argument("targets", nargs="*", metavar="TARGET",
                    help=f"valves ({', '.join(all_valves())}) or extra benchmarks ({', '.join(EXTRA_BENCHES) or '-'})")
-    p.add_argument("--seconds", type=float, default=None, help="simulated seconds for the compiled stepper")
+    p.add_argument("--seconds", type=positive_float, default=None, help="simulated seconds for the compiled stepper")
     p.add_argument("--window", type=float, nargs=2, default=None, metavar=("START", "END"),
                    help="scenario window (s) of the Radau rtol=1e-8 reference and the solve_ivp baselines "
                    "(default: the valve's BENCH_WINDOW; the reference costs about a minute per simulated second)")

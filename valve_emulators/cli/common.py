@@ -19,6 +19,56 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
                         help="model variant where the valve has several (e.g. ehpv: full | reduced)")
 
 
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0 (a duration, a rate, a count of seconds)."""
+    value = _number(text)
+    if not 0.0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number > 0")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    value = _number(text)
+    if not 0.0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number >= 0")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be >= 1")
+    return value
+
+
+def positive_ints(text: str) -> tuple[int, ...]:
+    """argparse type: comma-separated whole numbers >= 1 (``1,2,4``)."""
+    parts = [t.strip() for t in text.split(",") if t.strip()]
+    if not parts:
+        raise argparse.ArgumentTypeError(f"{text!r}: give at least one number, e.g. 1,2")
+    return tuple(positive_int(t) for t in parts)
+
+
+def positive_floats(text: str) -> tuple[float, ...]:
+    """argparse type: comma-separated finite numbers > 0 (``2000,4000``)."""
+    parts = [t.strip() for t in text.split(",") if t.strip()]
+    if not parts:
+        raise argparse.ArgumentTypeError(f"{text!r}: give at least one number, e.g. 2000,4000")
+    return tuple(positive_float(t) for t in parts)
+
+
 def fail(message: str, code: int = 2) -> int:
     print(f"valve-emulators: error: {message}", file=sys.stderr)
     return code
@@ -30,4 +80,5 @@ def model_from_args(args: argparse.Namespace) -> Any:
     return create(args.valve, variant=args.model, overrides=overrides, params_file=args.params)
 
 
-__all__ = ["ParameterError", "add_model_arguments", "fail", "model_from_args"]
+__all__ = ["ParameterError", "add_model_arguments", "fail", "model_from_args", "non_negative_float", "positive_float",
+           "positive_floats", "positive_int", "positive_ints"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import fail
+from .common import fail, positive_float
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -19,13 +19,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "ECU emulator over CAN, print a live status line, and write a CSV per valve and a PNG plot.")
     p.add_argument("valves", nargs="*", metavar="VALVE", help=f"valves to run (default: {', '.join(SCRIPTS)})")
     p.add_argument("--out", default="valve_emulators_demo", metavar="DIR", help="output directory")
-    p.add_argument("--duration", type=float, default=None, help="seconds (default: the scripts' length, ~30 s)")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="seconds (default: the scripts' length, ~30 s)")
     p.add_argument("--in-process", action="store_true", help="drive the runtimes directly, without ROS")
     p.add_argument("--via", choices=("can", "topics"), default="can",
                    help="can (default): an ECU in this process sends CAN command frames to the valves' own CAN "
                    "endpoints (SocketCAN vcan0 if present, else the python-can virtual bus; printed at the start); "
                    "topics: publish the commands on the valves' ROS topics")
-    p.add_argument("--check", nargs="?", type=float, const=0.01, default=None, metavar="SHARE",
+    p.add_argument("--check", nargs="?", type=positive_float, const=0.01, default=None, metavar="SHARE",
                    help="compare what the status frames carried with `simulate` of the recorded commands "
                    "(each at its send instant, on each valve's own tick grid) and fail (exit 1) if any signal's RMS "
                    "difference exceeds SHARE "

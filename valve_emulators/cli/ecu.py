@@ -18,7 +18,7 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
 from ..params import ParameterError, parse_assignments
-from .common import fail
+from .common import fail, non_negative_float, positive_float
 
 if TYPE_CHECKING:  # python-can and cantools load only when the command runs
     import can
@@ -47,11 +47,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "--period s, repeated), sine (--value amplitude around the default, --period s), hold")
     p.add_argument("--signal", default=None, help="command signal the profile moves (default: the first)")
     p.add_argument("--value", type=float, default=None, help="profile target/amplitude (default: 30 %% of the range)")
-    p.add_argument("--at", type=float, default=0.5, help="step time (s)")
-    p.add_argument("--period", type=float, default=2.0, help="ramp/sine period (s)")
+    p.add_argument("--at", type=non_negative_float, default=0.5, help="step time (s)")
+    p.add_argument("--period", type=positive_float, default=2.0, help="ramp/sine period (s)")
     p.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
                    help="hold another command signal at VALUE (repeatable), e.g. --set supply_pressure=8e5")
-    p.add_argument("--duration", type=float, default=None,
+    p.add_argument("--duration", type=positive_float, default=None,
                    help="seconds to run (default 5; with --replay: until the log ends)")
     p.add_argument("--log", metavar="FILE", default=None,
                    help="record every frame on the bus (commands and status, as candump -L sees it) to FILE: "
@@ -64,9 +64,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "recorded spacing, like canplayer; the mapping's status frames in it are left out (the valves "
                    "send their own) unless --replay-all")
     p.add_argument("--replay-all", action="store_true", help="with --replay: send every frame of the log")
-    p.add_argument("--replay-speed", type=float, default=1.0, metavar="X",
+    p.add_argument("--replay-speed", type=positive_float, default=1.0, metavar="X",
                    help="with --replay: X times the recorded speed (default 1)")
-    p.add_argument("--print-rate", type=float, default=10.0, help="status lines per second")
+    p.add_argument("--print-rate", type=positive_float, default=10.0, help="status lines per second")
     p.set_defaults(func=run)
 
 

@@ -7,7 +7,7 @@ import signal
 import sys
 import time
 
-from .common import fail
+from .common import fail, non_negative_float, positive_float
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,10 +17,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("out", metavar="OUT", help="bag directory to create")
     p.add_argument("--topics", nargs="*", default=None,
                    help="topic names, or prefixes ending in / (e.g. /truck/primary/); default: all valve topics")
-    p.add_argument("--duration", type=float, default=None, help="seconds to record")
+    p.add_argument("--duration", type=positive_float, default=None, help="seconds to record")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap",
                    help="rosbag2 storage format (default mcap)")
-    p.add_argument("--reserve-mb", type=float, default=4.0,
+    p.add_argument("--reserve-mb", type=non_negative_float, default=4.0,
                    help="disk space kept free to close the bag cleanly when the disk fills (MiB)")
     p.set_defaults(func=run)
 

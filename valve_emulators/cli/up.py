@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from .common import fail
+from .common import fail, positive_float
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -16,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Start every node of RIG.yaml in its own process, restart crashed ones (with a "
                        "limit), print a live status table, and stop everything cleanly on Ctrl-C or SIGTERM.")
     p.add_argument("rig", nargs="?", default="rig_default.yaml", help="rig file (default: config/rig_default.yaml)")
-    p.add_argument("--duration", type=float, default=None, help="stop by itself after this many seconds")
+    p.add_argument("--duration", type=positive_float, default=None, help="stop by itself after this many seconds")
     p.add_argument("--logs", default=None, metavar="DIR", help="node logs (default: ./rig_logs/<rig name>)")
     p.add_argument("--check", action="store_true", help="validate the rig file and print the commands; start nothing")
     p.add_argument("--no-status", action="store_true", help="no live status table (events only)")
