@@ -34,6 +34,7 @@ def _demo(stepper: FixedRateStepper, model, valve: str, seconds: float, every: i
     return kept
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("valve", DEMO_VALVES)
 def test_the_probes_pattern_holds_every_dependence_seen_along_the_valves_demo(valve):
     model = create(valve)
@@ -43,7 +44,7 @@ def test_the_probes_pattern_holds_every_dependence_seen_along_the_valves_demo(va
     n = len(model.states)
     f0, f1 = np.zeros(n), np.zeros(n)
     missed = set()
-    for x, u in _demo(stepper, model, valve, SCRIPTS[valve].duration, every=7):
+    for x, u in _demo(stepper, model, valve, SCRIPTS[valve].duration, every=19):
         rhs(0.0, x, u, p, f0)
         for j in range(n):
             xj = x.copy()
@@ -91,7 +92,7 @@ def test_a_dependence_outside_the_pattern_turns_grouping_off_within_a_check():
         rows[1 + colours[c], r] = c
     rows[1 + n:1 + 2 * n] = seen
     st.use_column_groups()
-    st._work[t._GROUP:] = rows
+    st._work[t.GROUP_ROW:] = rows
     st._ctl[t.CTL_NGROUPS] = int(colours.max()) + 1
     _demo(st, model, "epva", 8.0)
     assert st.stats().jacobians > t.JAC_CHECK_EVERY

@@ -192,7 +192,7 @@ class FixedRateStepper:
         from .sparsity import column_groups
 
         groups, rows = column_groups(self.model, self._k.rhs, self._p)
-        self._work[_t._GROUP:] = rows
+        self._work[_t.GROUP_ROW:] = rows
         self._ctl[_t.CTL_NGROUPS] = groups
         self._ctl[_t.CTL_JAC_COUNT] = 0.0
         self._grouped = True

@@ -82,7 +82,7 @@ _CACHE_SIZE = 32
 
 def column_groups(model: ValveModel, rhs: Any, p: np.ndarray) -> tuple[int, np.ndarray]:
     """``(groups, rows)``: the rows the compiled ``jacobian`` reads after the solver's in ``work``
-    (``trbdf2._GROUP`` on), or ``(0, ...)`` where grouping saves nothing (as many groups as states).
+    (``trbdf2.GROUP_ROW`` on), or ``(0, ...)`` where grouping saves nothing (as many groups as states).
 
     Kept per model class and parameter vector (a parameter switched on can add a dependence).
     """
@@ -100,7 +100,7 @@ def _column_groups(model: ValveModel, rhs: Any, p: np.ndarray) -> tuple[int, np.
     n = seen.shape[0]
     colours = colour(seen)
     groups = int(colours.max()) + 1
-    rows = np.zeros((_t.workspace_rows(n) - _t._GROUP, n))
+    rows = np.zeros((_t.workspace_rows(n) - _t.GROUP_ROW, n))
     rows[0] = colours
     owner = -np.ones((n, n))
     for i, j in zip(*np.nonzero(seen)):

@@ -81,7 +81,7 @@ _F0, _Z, _FZ, _Y, _FY, _C, _DX, _TMP, _ERR, _X0, _XP = range(11)
 WORK_ROWS = 11
 _JX = WORK_ROWS  # the state a Jacobian is taken at
 _JD = WORK_ROWS + 1  # each column's difference step
-_GROUP = WORK_ROWS + 2  # the group of each column
+GROUP_ROW = WORK_ROWS + 2  # the group of each column
 _MAP0 = WORK_ROWS + 3  # n rows: row g, entry i = the column of group g that row i depends on, or -1
 # then n rows: the pattern (row i, entry j = 1 where f_i may depend on x_j)
 #: every this many Jacobians of a sparse one is taken column by column and checked against the pattern
@@ -191,11 +191,11 @@ def jacobian(t, x, u, p, f0, jac, xscale, tmp, work, ctl, stats):  # pragma: no 
                     jac[i, j] = 0.0
             for g in range(groups):
                 for j in range(n):
-                    if work[_GROUP, j] == g:
+                    if work[GROUP_ROW, j] == g:
                         x[j] = work[_JX, j] + work[_JD, j]
                 rhs(t, x, u, p, tmp)  # noqa: F821
                 for j in range(n):
-                    if work[_GROUP, j] == g:
+                    if work[GROUP_ROW, j] == g:
                         x[j] = work[_JX, j]
                 for i in range(n):
                     c = int(work[_MAP0 + g, i])
