@@ -36,8 +36,18 @@ columns, ``c = n_eff / n`` for correlated residuals), kept only while the step
 removes more than the BIC penalty ``log n_eff`` and the chosen columns stay
 identifiable (``c s_min^2 >=`` :data:`MIN_INFORMATION`, ``s_min`` their smallest
 singular value: each direction they span is pinned to a tenth of its range, 1
-sigma). Those
-parameters are calibrated as above. None qualifies: the declared set.
+sigma) and mimic no catalogue effect: each applicable effect's sensitivity
+column is computed on the same windows (:func:`effect_columns`: the effect
+switched on at the low end of its benchmark range), and a set of undeclared
+parameters whose columns' span reproduces one (:func:`mimicry`: the cosine
+between the effect's column and its projection on the span above
+:data:`MIMIC_COSINE`) is not chosen, so calibration cannot win alone by
+absorbing an effect through a parameter nobody declared uncertain (the servo
+valve's metering discharge coefficient is a pure flow gain, cosine 1.000 with
+``sensor_gain``). The declared parameters are exempt: they are the paper's
+stated uncertainties, and calibration alone, effect alone and both compete
+for them on held-out data as with the declared set. Those parameters are calibrated as above. None qualifies:
+the declared set.
 """
 
 from __future__ import annotations
@@ -53,8 +63,8 @@ import numpy as np
 
 from ..models.base import UncertainParameter, ValveModel
 from .baseline import GapSummary, Problem, effective_samples
-from .effects import CATALOGUE, EffectParameter, ParameterEffect
-from .fitting import Candidate, Evaluator, Fit, fit_candidate
+from .effects import CATALOGUE, Effect, EffectParameter, ParameterEffect
+from .fitting import Candidate, Evaluator, Fit, fit_candidate, neutral_z
 
 #: least held-out excess-gap reduction for a calibration to be used
 MIN_GAIN = 0.05
@@ -70,6 +80,11 @@ SENSITIVITY_BUDGET_S = 3.0
 MAX_DIRECTIONS = 4
 #: least information ``c s_i^2`` of a kept direction (its 1-sigma uncertainty <= 1/sqrt of it, in range units)
 MIN_INFORMATION = 100.0
+#: a set of pool parameters mimics a catalogue effect when the cosine between the effect's sensitivity
+#: column and its projection on the parameters' columns exceeds this (module doc); such a set is not chosen.
+#: 0.99: calibrating the set would absorb >= 98 % of the effect's sum of squares on the training windows
+#: (its orthogonal part is <= 14 % of it), i.e. the two are the same hypothesis on these data
+MIMIC_COSINE = 0.99
 
 
 class Calibration(ParameterEffect):
@@ -212,14 +227,81 @@ def _whitened_residual(ev: Evaluator, z: np.ndarray) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros(1)
 
 
+def effect_columns(problem: Problem, ev: Evaluator, r0: np.ndarray,
+                   effects: Sequence[Effect] | None = None) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Each applicable catalogue effect's sensitivity column on ``ev``'s fit windows.
+
+    The change of the noise-whitened training residual (as :func:`identify`'s columns, the same
+    windows and warm-ups) when the effect is switched on at the low end of its benchmark range
+    (the smallest true effect; a nuisance parameter at its neutral value), from the shipped model:
+    a secant, since most effects are off at a bound (a delay of 0). ``r0`` is the shipped model's
+    residual on those windows; an effect that needs no simulation is referred to itself at its
+    neutral values instead (the baseline replay, not the windowed one). Returns ``(columns by
+    effect label, effects not compared and why)``: an effect whose model variant has another state
+    vector cannot start a window from the baseline's recorded state.
+    """
+    pb = problem
+    ctx0 = pb.context(0)
+    cols: dict[str, np.ndarray] = {}
+    skipped: dict[str, str] = {}
+    windowed = any(w.run_start > 0 for w in ev.windows)
+    for eff in (CATALOGUE if effects is None else effects):
+        if eff.applies_to(pb.model):
+            continue
+        for bound in eff.for_signals(pb.signals):
+            try:
+                ev_e = Evaluator(pb, Candidate((bound,)), fit_budget_s=ev.fit_data_s)
+                vals: dict[str, float] = {}
+                z_neutral = neutral_z(ev_e)
+                neutral = ev_e.values(z_neutral)[0]
+                for p, (lo, _hi, _log, _signed) in zip(bound.parameters, bound.truth_range(ctx0)):
+                    vals[p.name] = neutral[p.name] if (p.truth is None or p.nuisance) else lo
+                if windowed and ev_e.simulates and len(ev_e.model_for([vals]).states) != len(pb.model.states):
+                    skipped[bound.label] = "another state vector: no window can start from the baseline's state"
+                    continue
+                ev_e.windows = ev.windows
+                ref = r0 if ev_e.simulates else _whitened_residual(ev_e, z_neutral)
+                col = _whitened_residual(ev_e, ev_e.z_of([vals])) - ref
+            except Exception as exc:  # an effect the model refuses at that value: not compared
+                skipped[bound.label] = f"{type(exc).__name__}: {exc}"
+                continue
+            if col.shape == r0.shape and np.all(np.isfinite(col)) and float(np.dot(col, col)) > 0.0:
+                cols[bound.label] = col
+            else:
+                skipped[bound.label] = "no finite, non-zero sensitivity on the fit windows"
+    return cols, skipped
+
+
+def mimicry(columns: np.ndarray, effects: dict[str, np.ndarray]) -> tuple[str | None, float]:
+    """The effect whose column the span of ``columns`` reproduces best, and that cosine.
+
+    The cosine between an effect's column ``e`` and its orthogonal projection on the span:
+    ``|Q^T e| / |e|`` (``Q`` an orthonormal basis of ``columns``); 1 when a combination of the
+    parameters moves the residual exactly as the effect does.
+    """
+    if not effects or columns.size == 0:
+        return None, 0.0
+    q, _ = np.linalg.qr(columns)
+    best: tuple[str | None, float] = (None, 0.0)
+    for label, e in effects.items():
+        cos = float(np.linalg.norm(q.T @ e) / max(float(np.linalg.norm(e)), 1e-300))
+        if cos > best[1]:
+            best = (label, cos)
+    return best
+
+
 def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIRECTIONS,
              min_information: float = MIN_INFORMATION,
-             budget_s: float = SENSITIVITY_BUDGET_S) -> tuple[list[UncertainParameter], dict[str, Any]]:
+             budget_s: float = SENSITIVITY_BUDGET_S, mimic_cosine: float | None = MIMIC_COSINE,
+             effects: Sequence[Effect] | None = None) -> tuple[list[UncertainParameter], dict[str, Any]]:
     """The parameters to calibrate on ``problem``'s training data, and how they were chosen (module doc).
 
     Costs one replay of at most ``budget_s`` seconds of fit windows per pool parameter (plus one),
-    ``n_jobs`` at a time. Returns ``(parameters, selection)``; ``parameters`` is empty when no
-    parameter is identifiable and worth its penalty.
+    ``n_jobs`` at a time, and one per applicable catalogue effect (:func:`effect_columns`; none
+    with ``mimic_cosine=None``, which switches the mimicry test off). ``effects``: the catalogue
+    effects a chosen set must not mimic (default the whole :data:`CATALOGUE`). Returns
+    ``(parameters, selection)``; ``parameters`` is empty when no parameter is identifiable, worth
+    its penalty and whose undeclared part mimics no effect.
     """
     t0 = time.perf_counter()
     model = problem.model
@@ -255,6 +337,12 @@ def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIR
     if not ok:
         return [], {**sel, "reason": "no finite sensitivity", "seconds": time.perf_counter() - t0}
     jac = np.column_stack([cols[j] for j in ok])
+    eff_cols: dict[str, np.ndarray] = {}
+    if mimic_cosine is not None:
+        eff_cols, eff_skipped = effect_columns(problem, ev, r0, effects)
+        sel.update(mimic_cosine=mimic_cosine, effects_compared=sorted(eff_cols), effects_not_compared=eff_skipped)
+    excluded: dict[str, dict[str, Any]] = {}
+    declared = {p.name for p in model.uncertain}  # stated uncertainties: exempt from the mimicry test
     m = max(r0.size, 1)
     n_eff = effective_samples(r0 / max(float(np.std(r0)), 1e-300))
     c = min(n_eff / m, 1.0)
@@ -276,6 +364,16 @@ def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIR
             s_min = float(np.linalg.svd(a, compute_uv=False)[-1])
             if c * s_min ** 2 < min_information:
                 continue
+            if mimic_cosine is not None and pool[ok[j]].name not in declared:
+                # with the undeclared ones chosen it moves the residual as an effect does
+                und = [i for i in chosen_cols + [j] if pool[ok[i]].name not in declared]
+                label, cos = mimicry(jac[:, und], eff_cols)
+                if cos > mimic_cosine:
+                    name = pool[ok[j]].name
+                    if name not in excluded:
+                        excluded[name] = {"effect": label, "cosine": round(cos, 4),
+                                          "with": [pool[ok[i]].name for i in und if i != j]}
+                    continue
             coef = np.linalg.lstsq(a, r0, rcond=None)[0]
             res = r0 - a @ coef
             g = c * (r2 - float(np.dot(res, res)))
@@ -289,6 +387,10 @@ def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIR
         last = best[0]
     sel.update(singular_values=[float(x) for x in sv[:8]], information=[float(c * x ** 2) for x in sv[:8]],
                gain=gains, chosen_information=infos, penalty=penalty, directions=len(chosen_cols))
+    if mimic_cosine is not None:
+        und = [i for i in chosen_cols if pool[ok[i]].name not in declared]
+        label, cos = mimicry(jac[:, und], eff_cols) if und else (None, 0.0)
+        sel.update(excluded_as_mimics=excluded, chosen_mimicry={"effect": label, "cosine": round(cos, 4)})
     if not chosen_cols:
         sel.update(reason="no parameter identifiable above the noise and worth its penalty",
                    seconds=time.perf_counter() - t0)
@@ -298,7 +400,10 @@ def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIR
     sel.update(chosen=[p.name for p in params], seconds=time.perf_counter() - t0,
                reason=f"{len(chosen)} of {len(ok)} parameters chosen: each removes more than its penalty "
                       f"({penalty:.1f}) of the linearised training residual, together identifiable "
-                      f"(information >= {min_information:g})")
+                      f"(information >= {min_information:g})"
+                      + ("" if mimic_cosine is None else
+                         f" and mimicking no catalogue effect (cosine <= {mimic_cosine:g}; "
+                         f"{len(excluded)} parameters excluded as mimics)"))
     return params, sel
 
 
@@ -354,5 +459,5 @@ def calibrate(problem: Problem, shipped_heldout: GapSummary, n_eff: float, *, fi
     return out
 
 
-__all__ = ["CALIBRATION_SETS", "Calibration", "CalibrationResult", "MIN_GAIN", "calibrate", "calibration_pool",
-           "effect_targets", "identify"]
+__all__ = ["CALIBRATION_SETS", "Calibration", "CalibrationResult", "MIMIC_COSINE", "MIN_GAIN", "calibrate",
+           "calibration_pool", "effect_columns", "effect_targets", "identify", "mimicry"]

@@ -436,7 +436,7 @@ def _data_starts(ev: Evaluator) -> list[list[dict[str, float]]]:
     return out
 
 
-def _neutral_z(ev: Evaluator) -> np.ndarray:
+def neutral_z(ev: Evaluator) -> np.ndarray:
     """Each fitted parameter's neutral value (:attr:`EffectParameter.neutral`) in the normalised space."""
     ctx = ev.problem.context(0)
     out = np.zeros(ev.k)
@@ -534,7 +534,7 @@ def fit_candidate(problem: Problem, candidate: Candidate, *, fit_budget_s: float
                     best = (zz, c, jj)
             z, _, jac = best
         fit.z = z
-        fit.at_neutral = bool(ev.k) and bool(np.all(np.abs(z - _neutral_z(ev)) <= NEUTRAL_TOL))
+        fit.at_neutral = bool(ev.k) and bool(np.all(np.abs(z - neutral_z(ev)) <= NEUTRAL_TOL))
         fit.values = ev.values(z)
         fit.fit_data_s = ev.fit_data_s
         fit.outputs, predicted_noise = ev.full(fit.values)
