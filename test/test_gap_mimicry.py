@@ -90,3 +90,21 @@ def test_a_span_error_is_named_not_absorbed_by_an_identified_flow_gain(monkeypat
     free = Diagnosis(model, pairs=False, calibration_set="identifiable").fit(case.train, case.heldout)
     assert free.verdict_.status == "parameter_error" and free.verdict_.effect is None, free.verdict_.reason
     assert "metering_discharge_coefficient" in free.calibration_.selection["chosen"]
+
+
+@pytest.mark.slow
+def test_declared_parameters_are_exempt_from_the_mimicry_test():
+    """The EPVA with two declared parameters moved (test_gap_calibration.py's truth): its spring rate
+    moves the lift as a span error does, but it is a stated uncertainty and may be calibrated."""
+    model = create("epva")
+    truth = model.with_parameters({"valve_spring_rate": 1.2e4, "piston_damping": 50.0})
+    case = benchmark.make_case(truth, 0, None, np.random.default_rng(61))
+    pb = _problem(model, case)
+    params, sel = calibration.identify(pb)
+    names = [p.name for p in params]
+    assert {"valve_spring_rate", "piston_damping"} <= set(names), sel
+    assert not {p.name for p in model.uncertain} & set(sel["excluded_as_mimics"])
+    # nothing exempt: the declared spring rate is refused as a mimic of the lift sensor's span error
+    _none, strict = calibration.identify(pb, exempt=())
+    assert strict["excluded_as_mimics"]["valve_spring_rate"]["effect"] == "sensor_gain[valve_lift]", strict
+    assert "valve_spring_rate" not in strict.get("chosen", [])

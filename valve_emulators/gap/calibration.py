@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -293,13 +293,16 @@ def mimicry(columns: np.ndarray, effects: dict[str, np.ndarray]) -> tuple[str | 
 def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIRECTIONS,
              min_information: float = MIN_INFORMATION,
              budget_s: float = SENSITIVITY_BUDGET_S, mimic_cosine: float | None = MIMIC_COSINE,
-             effects: Sequence[Effect] | None = None) -> tuple[list[UncertainParameter], dict[str, Any]]:
+             effects: Sequence[Effect] | None = None,
+             exempt: Collection[str] | None = None) -> tuple[list[UncertainParameter], dict[str, Any]]:
     """The parameters to calibrate on ``problem``'s training data, and how they were chosen (module doc).
 
     Costs one replay of at most ``budget_s`` seconds of fit windows per pool parameter (plus one),
     ``n_jobs`` at a time, and one per applicable catalogue effect (:func:`effect_columns`; none
     with ``mimic_cosine=None``, which switches the mimicry test off). ``effects``: the catalogue
-    effects a chosen set must not mimic (default the whole :data:`CATALOGUE`). Returns
+    effects a chosen set must not mimic (default the whole :data:`CATALOGUE`); ``exempt``: the
+    parameters the mimicry test does not apply to (default the model's declared ``uncertain``
+    ones). Returns
     ``(parameters, selection)``; ``parameters`` is empty when no parameter is identifiable, worth
     its penalty and whose undeclared part mimics no effect.
     """
@@ -342,7 +345,8 @@ def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIR
         eff_cols, eff_skipped = effect_columns(problem, ev, r0, effects)
         sel.update(mimic_cosine=mimic_cosine, effects_compared=sorted(eff_cols), effects_not_compared=eff_skipped)
     excluded: dict[str, dict[str, Any]] = {}
-    declared = {p.name for p in model.uncertain}  # stated uncertainties: exempt from the mimicry test
+    # stated uncertainties: exempt from the mimicry test
+    declared = {p.name for p in model.uncertain} if exempt is None else set(exempt)
     m = max(r0.size, 1)
     n_eff = effective_samples(r0 / max(float(np.std(r0)), 1e-300))
     c = min(n_eff / m, 1.0)
