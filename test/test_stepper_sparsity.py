@@ -9,7 +9,7 @@ from valve_emulators.demo import SCRIPTS
 from valve_emulators.models import VALVES, create
 from valve_emulators.stepper import FixedRateStepper
 from valve_emulators.stepper import trbdf2 as t
-from valve_emulators.stepper.sparsity import colour, column_groups, pattern
+from valve_emulators.stepper.sparsity import colour, pack, pattern
 
 DEMO_VALVES = sorted(v for v in VALVES if v in SCRIPTS)
 
@@ -80,20 +80,14 @@ def test_grouped_jacobians_give_the_same_states_to_the_bit_with_fewer_right_hand
 def test_a_dependence_outside_the_pattern_turns_grouping_off_within_a_check():
     model = create("epva")
     st = FixedRateStepper(model, model.default_rate_hz)
-    groups, rows = column_groups(model, st._k.rhs, model.parameter_vector())
     n = len(model.states)
-    seen = rows[1 + n:1 + 2 * n].astype(bool)
+    seen = pattern(model, st._k.rhs, model.parameter_vector())
     i, j = next((i, j) for i, j in zip(*np.nonzero(seen)) if i != j)  # forget one off-diagonal dependence
     seen[i, j] = False
-    colours = colour(seen)
-    rows[0] = colours
-    rows[1:1 + n] = -1
-    for r, c in zip(*np.nonzero(seen)):
-        rows[1 + colours[c], r] = c
-    rows[1 + n:1 + 2 * n] = seen
+    groups, rows = pack(seen)
     st.use_column_groups()
     st._work[t.GROUP_ROW:] = rows
-    st._ctl[t.CTL_NGROUPS] = int(colours.max()) + 1
+    st._ctl[t.CTL_NGROUPS] = groups
     _demo(st, model, "epva", 8.0)
     assert st.stats().jacobians > t.JAC_CHECK_EVERY
     assert st.stats().pattern_misses == 1 and st._ctl[t.CTL_NGROUPS] == 0 and st.jacobian_groups == n

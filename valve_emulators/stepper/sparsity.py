@@ -96,15 +96,20 @@ def column_groups(model: ValveModel, rhs: Any, p: np.ndarray) -> tuple[int, np.n
 
 
 def _column_groups(model: ValveModel, rhs: Any, p: np.ndarray) -> tuple[int, np.ndarray]:
-    seen = pattern(model, rhs, p)
+    groups, rows = pack(pattern(model, rhs, p))
+    return (groups if groups < rows.shape[1] else 0), rows
+
+
+def pack(seen: np.ndarray) -> tuple[int, np.ndarray]:
+    """``(groups, rows)`` of a pattern: its colouring laid out as the ``work`` rows from
+    ``trbdf2.GROUP_ROW`` on (the group of each column, the owner of each row per group, the pattern)."""
     n = seen.shape[0]
     colours = colour(seen)
-    groups = int(colours.max()) + 1
     rows = np.zeros((_t.workspace_rows(n) - _t.GROUP_ROW, n))
     rows[0] = colours
-    owner = -np.ones((n, n))
+    owner0, pattern0 = _t.OWNER_ROW - _t.GROUP_ROW, _t.OWNER_ROW - _t.GROUP_ROW + n
+    rows[owner0:owner0 + n] = -1.0
     for i, j in zip(*np.nonzero(seen)):
-        owner[colours[j], i] = j
-    rows[1:1 + n] = owner
-    rows[1 + n:1 + 2 * n] = seen
-    return (groups if groups < n else 0), rows
+        rows[owner0 + colours[j], i] = j
+    rows[pattern0:pattern0 + n] = seen
+    return int(colours.max()) + 1, rows

@@ -86,7 +86,7 @@ WORK_ROWS = 11
 _JX = WORK_ROWS  # the state a Jacobian is taken at
 _JD = WORK_ROWS + 1  # each column's difference step
 GROUP_ROW = WORK_ROWS + 2  # the group of each column
-_MAP0 = WORK_ROWS + 3  # n rows: row g, entry i = the column of group g that row i depends on, or -1
+OWNER_ROW = WORK_ROWS + 3  # n rows: row g, entry i = the column of group g that row i depends on, or -1
 # then n rows: the pattern (row i, entry j = 1 where f_i may depend on x_j)
 #: every this many Jacobians of a sparse one is taken column by column and checked against the pattern
 JAC_CHECK_EVERY = 16
@@ -209,7 +209,7 @@ def jacobian(t, x, u, p, f0, jac, xscale, tmp, work, ctl, stats):  # pragma: no 
                     if work[GROUP_ROW, j] == g:
                         x[j] = work[_JX, j]
                 for i in range(n):
-                    c = int(work[_MAP0 + g, i])
+                    c = int(work[OWNER_ROW + g, i])
                     if c >= 0:
                         jac[i, c] = (tmp[i] - f0[i]) / work[_JD, c]
             stats[ST_JAC_EVALS] += 1
@@ -227,7 +227,7 @@ def jacobian(t, x, u, p, f0, jac, xscale, tmp, work, ctl, stats):  # pragma: no 
     stats[ST_JAC_EVALS] += 1
     stats[ST_RHS_EVALS] += n
     if groups > 0:
-        pattern = _MAP0 + n
+        pattern = OWNER_ROW + n
         for i in range(n):
             for j in range(n):
                 if jac[i, j] != 0.0 and work[pattern + i, j] == 0.0:
