@@ -53,20 +53,21 @@ def positive_int(text: str) -> int:
     return value
 
 
-def positive_ints(text: str) -> tuple[int, ...]:
-    """argparse type: comma-separated whole numbers >= 1 (``1,2,4``)."""
+def _comma_list(text: str, parse: Any, example: str) -> tuple[Any, ...]:
     parts = [t.strip() for t in text.split(",") if t.strip()]
     if not parts:
-        raise argparse.ArgumentTypeError(f"{text!r}: give at least one number, e.g. 1,2")
-    return tuple(positive_int(t) for t in parts)
+        raise argparse.ArgumentTypeError(f"{text!r}: give at least one number, e.g. {example}")
+    return tuple(parse(t) for t in parts)
+
+
+def positive_ints(text: str) -> tuple[int, ...]:
+    """argparse type: comma-separated whole numbers >= 1 (``1,2,4``)."""
+    return _comma_list(text, positive_int, "1,2")
 
 
 def positive_floats(text: str) -> tuple[float, ...]:
     """argparse type: comma-separated finite numbers > 0 (``2000,4000``)."""
-    parts = [t.strip() for t in text.split(",") if t.strip()]
-    if not parts:
-        raise argparse.ArgumentTypeError(f"{text!r}: give at least one number, e.g. 2000,4000")
-    return tuple(positive_float(t) for t in parts)
+    return _comma_list(text, positive_float, "2000,4000")
 
 
 def fail(message: str, code: int = 2) -> int:
