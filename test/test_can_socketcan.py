@@ -406,6 +406,7 @@ def test_corrupt_stale_and_foreign_frames_are_dropped_counted_and_never_forwarde
         assert probe.wait_for(lambda: bridge_status(probe, t_quiet, f"bus socketcan {CHANNEL}") is not None
                               and bridge_status(probe, t_quiet, "(brake_valve)") is not None, 20.0)
         before = bridge_status(probe, t_quiet, "(brake_valve)")
+        assert before.get("commands_read_by") == "the real-time loop"  # CAN_RAW read by the compiled loop
         bus_before = bridge_status(probe, t_quiet, f"bus socketcan {CHANNEL}")
         # the counter after the ECU's last one: valid whether or not the (possibly lagging) bridge read
         # the ECU's last frames after its timeout reset the reference

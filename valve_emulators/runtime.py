@@ -52,6 +52,8 @@ from .models.base import ValveModel
 from .process import OutputThread, feeder_priority, fifo_this_thread, gc_status, normal_gc, quiet_gc, timer_slack_1us
 from .stepper import FixedRateStepper
 from .stepper import realtime as rt
+from .stepper import receive as rx
+from .stepper.receive import Receiver
 from .stepper.transmit import TI_EVERY, Transmitter
 
 OK_LEVEL, WARN_LEVEL, ERROR_LEVEL = 0, 1, 2
@@ -79,6 +81,7 @@ class _StagedReset:
     model: ValveModel
     rest: np.ndarray
     head: int  # inputs queued before this index are dropped
+    t_ns: int  # and those the loop holds that were received before this instant (CLOCK_MONOTONIC)
     done: threading.Event = field(default_factory=threading.Event)
     model_time: float = float("nan")
 
@@ -130,6 +133,8 @@ class ValveRuntime:
         self._bounds = _input_bounds(model)
         self._lock = threading.Lock()
         self.inbox = rt.Inbox()
+        #: the real-time loop's own input ring: it moves the inbox's events and its command frames' values here
+        self.events = rt.Inbox()
         self._staged_model: ValveModel | None = None
         self._staged_rate: float | None = None
         self._staged_reset: _StagedReset | None = None
@@ -140,6 +145,8 @@ class ValveRuntime:
         #: frames the real-time loop sends itself (:meth:`add_frame`, :mod:`.stepper.transmit`)
         self.transmitter = Transmitter()
         self._frame_rates: dict[int, float] = {}
+        #: command frames the real-time loop reads itself (:meth:`add_command_frame`, :mod:`.stepper.receive`)
+        self.receiver = Receiver()
         self._sinks: list[_Sink] = []
         self._publish_sink: _Sink | None = None
         self._publish_rate_hz = float(publish_rate_hz)
@@ -291,6 +298,14 @@ class ValveRuntime:
         self.transmitter.ints[row, TI_EVERY] = self._every(rate_hz)
         return row
 
+    def add_command_frame(self) -> int:
+        """A row of :attr:`receiver` for a command frame the real-time loop reads and applies itself.
+
+        The caller describes the frame (:func:`valve_emulators.can.compiled.describe_command`)
+        and arms the receiver on a socket; until then nothing is read.
+        """
+        return self.receiver.claim()
+
     def remove_sink(self, sink: _Sink) -> None:
         with self._lock:
             self._sinks = [s for s in self._sinks if s is not sink]
@@ -326,7 +341,7 @@ class ValveRuntime:
         """
         model = self.model
         rest = model.rest_state(model.fail_safe_inputs(model.default_inputs()))  # here, not in the tick
-        staged = _StagedReset(model, rest, int(self.inbox.counters[0]))
+        staged = _StagedReset(model, rest, int(self.inbox.counters[0]), time.monotonic_ns())
         with self._lock:
             self._staged_reset = staged
             self._clock[rt.CK_STOP] = 1
@@ -379,6 +394,9 @@ class ValveRuntime:
         inbox = self.inbox
         with inbox._lock:
             inbox.counters[1] = max(int(inbox.counters[1]), staged.head)
+        ev = self.events  # (the loop's ring holds its unconsumed events in receive order)
+        while ev.counters[1] < ev.counters[0] and ev.time_ns[ev.counters[1] % len(ev.time_ns)] < staged.t_ns:
+            ev.counters[1] += 1
         self._clock[rt.CK_WD_LAST] = time.monotonic_ns()
         self._clock[rt.CK_WD_TRIPPED] = 0
         self._last_outputs = stepper.outputs()
@@ -444,7 +462,8 @@ class ValveRuntime:
                     continue
                 clock[rt.CK_STOP] = 0
             self.stepper.realtime_chunk(clock, self._t_base, self.inbox, self._hist, timespec,
-                                        self._watched, self._safe, self._outputs, self.transmitter)
+                                        self._watched, self._safe, self._outputs, self.transmitter,
+                                        events=self.events, receiver=self.receiver)
 
     def _due_ns(self) -> int | None:
         """When the output thread (:class:`~valve_emulators.process.OutputThread`) next serves this runtime."""
@@ -655,7 +674,7 @@ class ValveRuntime:
             # end, older than the newest tick (that tick's outputs went instead)
             "status_frames_held": int(c[rt.CK_TX_HELD]),
             "rejected_inputs": rejected_total,
-            "dropped_inputs": self.inbox.dropped,
+            "dropped_inputs": self.inbox.dropped + int(self.receiver.socket[rx.RS_EV_DROPPED]),
             "watchdog": "tripped" if self.watchdog_tripped else "ok",
             "watchdog_trips": new["trips"],
             "solver_resets": self.resets,

@@ -31,6 +31,16 @@ process without ROS.
   transmission. ``transmit="direct"``: every :meth:`update_outputs` sends
   the next frame itself (its caller keeps the cycle: a valve's real-time
   thread on a bus without a broadcast manager);
+* receive in the valve's real-time loop (:meth:`receive_in_loop`, the
+  valve node's default): where every instance of the endpoint is one
+  runtime's and the bus is a socket the loop can read (SocketCAN,
+  ``udp_loopback``), no notifier thread starts: the compiled loop reads the
+  bus's own socket (same kernel filters) each tick, checks each frame as
+  :mod:`.frames` does and applies it inside the tick it arrived in, and owns
+  the command timeout and its fail-safe (:mod:`valve_emulators.stepper.receive`);
+  this endpoint copies the loop's counts, drops and timeout state into its
+  own at every supervision step (Fault follows the loop's timeout within a
+  step);
 * supervision (one thread, :meth:`supervise`): no valid command for
   ``command_timeout_s`` publishes the instance's fail-safe command (repeated
   every command cycle) and sets the status ``Fault`` bit; no valve output
@@ -47,6 +57,7 @@ process without ROS.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections import deque
@@ -66,6 +77,7 @@ from .frames import DROP_REASONS, ID_CONFLICT, UNKNOWN_ID, FrameDecoder, FrameEn
 from .mapping import BridgeConfig, FrameConfig, InstanceConfig
 
 if TYPE_CHECKING:
+    from ..stepper.receive import Receiver
     from ..stepper.transmit import Transmitter
 
 OK_LEVEL, WARN_LEVEL, ERROR_LEVEL = 0, 1, 2
@@ -150,6 +162,11 @@ class _Instance:
         self.last_forward = -np.inf
         self.held: dict[str, float] = {}  # valid values waiting for min_forward_s
         self.coalesced = 0
+        #: (receiver, row) of a valve's real-time loop that may read this instance's commands
+        #: (:meth:`CanBridge.receive_in_loop`), and the loop's counts copied so far
+        self.loop_rx: tuple[Receiver, int] | None = None
+        self.loop_seen: dict[int, int] = {}
+        self.values_rejected = 0  # values the loop rejected (outside the model's input bounds)
 
     def set_stale(self, on: bool) -> None:
         """``Stale`` in every status frame of this instance (to be pushed: ``dirty``)."""
@@ -256,6 +273,8 @@ class CanBridge:
             (st.frame.frame_id, st.frame.is_extended): st for i in self.instances for st in i.statuses}
         self._notifier: can.Notifier | None = None
         self._bus: can.BusABC | None = None
+        self._rx_loop: Receiver | None = None  # the receiver reading the bus now (no notifier then)
+        self._rx_seen: dict[int, int] = {}
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._wake = threading.Event()  # a deadline moved forward: supervise now
@@ -335,8 +354,29 @@ class CanBridge:
             raise KeyError(f"{namespace} has no status frame {frame_name!r}")
         st.loop = (transmitter, row)
 
+    def receive_in_loop(self, namespace: str, receiver: Receiver, row: int) -> None:
+        """Let a real-time loop read the command frames of ``namespace`` itself (:mod:`..stepper.receive`).
+
+        ``row`` of ``receiver`` must describe the command frame already
+        (:func:`.compiled.describe_command`). The loop reads the bus only where
+        every instance of this endpoint is read by that one receiver, the
+        status IDs are not watched, timeouts run on ``time.monotonic`` and the
+        bus is a socket it can read (:func:`.compiled.raw_receive`); elsewhere
+        the notifier thread receives as before.
+        """
+        self._by_ns[namespace].loop_rx = (receiver, row)
+
+    def _loop_receiver(self) -> Receiver | None:
+        rows = [inst.loop_rx for inst in self.instances]
+        if not rows or any(r is None for r in rows) or self.watch_status_ids or self.clock is not time.monotonic:
+            return None
+        receivers = {id(r[0]) for r in rows}
+        return rows[0][0] if len(receivers) == 1 else None
+
     def _on_up(self, bus: can.BusABC) -> None:
         self._bus = bus
+        receiver = self._loop_receiver()
+        raw = compiled.raw_receive(bus) if receiver is not None else None
         with self._tx_lock:
             for inst in self.instances:
                 for st in inst.statuses:
@@ -347,6 +387,13 @@ class CanBridge:
                     for st in inst.statuses:
                         if st.loop_endpoint is None:
                             self._start_task(bus, st)
+        if receiver is not None and raw is not None:  # the loop reads the bus's socket: nothing else may
+            with self._lock:
+                self._sync_loop()
+                receiver.arm(raw.fd, raw.fmt, raw.tag)
+                self._rx_loop = receiver
+                self.receive_scheduling = "the real-time loop"
+            return
         if hasattr(bus, "set_inline_receiver"):  # in-process bus: frames are checked in the sender's thread
             bus.set_inline_receiver(self.on_message)
         # (on the in-process bus the notifier gets only what plain python-can VirtualBus senders queue)
@@ -363,6 +410,11 @@ class CanBridge:
         st.last_push_wall = self.wallclock()
 
     def _on_down(self) -> None:
+        receiver, self._rx_loop = self._rx_loop, None
+        if receiver is not None:  # before the socket closes under the loop
+            receiver.disarm()
+            with self._lock:
+                self._sync_loop(receiver)
         with self._tx_lock:  # before the socket closes under the loop
             for inst in self.instances:
                 for st in inst.statuses:
@@ -660,9 +712,16 @@ class CanBridge:
         now = self.clock() if now is None else now
         failsafe: list[_Instance] = []
         held: list[tuple[_Instance, dict[str, float]]] = []
+        loop = self._rx_loop
         with self._lock:
+            if loop is not None:
+                self._sync_loop(loop)
             for inst in self.instances:
                 cfg = inst.config
+                if loop is not None:  # the loop keeps the timeout and its fail-safe (copied above)
+                    if not inst.stale and now - inst.last_output > cfg.output_timeout_s:
+                        inst.set_stale(True)
+                    continue
                 if inst.held and not inst.timed_out and now - inst.last_forward >= inst.min_forward_s:
                     held.append((inst, self._to_forward(inst, dict(inst.held), now)))
                 if not inst.timed_out and now - inst.last_valid > cfg.command_timeout_s:
@@ -697,10 +756,13 @@ class CanBridge:
     def _next_due(self, now: float) -> float:
         """Seconds until the soonest supervision deadline (see :meth:`supervise`)."""
         due = self.supervise_period_s
+        loop = self._rx_loop is not None
         with self._lock:
             for inst in self.instances:
                 cfg = inst.config
-                if inst.held and not inst.timed_out:
+                if loop and inst.timed_out:  # the loop's timeout: Fault is cleared by the next step after it ends
+                    due = min(due, inst.failsafe_every)
+                elif inst.held and not inst.timed_out:
                     due = min(due, inst.last_forward + inst.min_forward_s - now)
                 if inst.timed_out:
                     due = min(due, inst.last_failsafe + inst.failsafe_every - now)
@@ -715,9 +777,68 @@ class CanBridge:
         inst = self._by_ns[namespace]
         return {"fault": inst.timed_out, "stale": inst.stale}
 
+    def _sync_loop(self, receiver: Receiver | None = None) -> None:
+        """(under the state lock) The counts, drops, timeouts and receive delays of the loop reading the bus."""
+        receiver = receiver or self._rx_loop
+        if receiver is None:
+            return
+        from ..stepper import receive as rx  # (loaded with the runtime that owns the receiver)
+
+        reasons = compiled.drop_reasons()
+        for inst in self.instances:
+            if inst.loop_rx is None or inst.loop_rx[0] is not receiver:
+                continue
+            r = receiver.row(inst.loop_rx[1])
+            seen = inst.loop_seen
+            counts = {k: int(r[k]) for k in (rx.RI_FRAMES, rx.RI_VALID, rx.RI_TIMEOUTS, rx.RI_REJECTED, *reasons)}
+            delta = {k: v - seen.get(k, 0) for k, v in counts.items()}
+            seen.update(counts)
+            label = inst.config.command.label
+            if delta[rx.RI_FRAMES]:
+                self.frames_in[label] = self.frames_in.get(label, 0) + delta[rx.RI_FRAMES]
+                inst.frames_in += delta[rx.RI_FRAMES]
+            inst.valid += delta[rx.RI_VALID]
+            inst.timeouts += delta[rx.RI_TIMEOUTS]
+            inst.values_rejected += delta[rx.RI_REJECTED]
+            for k, reason in reasons.items():
+                if delta[k]:
+                    inst.drops[reason] = inst.drops.get(reason, 0) + delta[k]
+                    self.drops[reason] += delta[k]
+            if any(delta[k] for k in reasons):
+                inst.last_drop = reasons.get(int(r[rx.RI_DROP]), "")
+                if int(r[rx.RI_DROP]) == rx.RI_OUT_OF_RANGE:
+                    spec = inst.config.command.signals[int(r[rx.RI_OOR_SIGNAL])]
+                    inst.last_drop = (f"{spec.name}={spec.offset + spec.scale * int(r[rx.RI_OOR_RAW]):g} {spec.unit} "
+                                      f"outside [{spec.minimum:g}, {spec.maximum:g}]")
+            if delta[rx.RI_VALID]:
+                inst.last_valid = int(r[rx.RI_LAST_VALID]) * 1e-9
+            timed_out = bool(r[rx.RI_TIMED_OUT])
+            if timed_out != inst.timed_out:
+                inst.timed_out = timed_out
+                for st in inst.statuses:
+                    st.encoder.set_flag(FAULT, timed_out)
+                    st.dirty = True
+        sock = receiver.socket
+        counts = {k: int(sock[k]) for k in (rx.RS_OTHER_IDS, rx.RS_ERROR_FRAMES, rx.RS_ERRORS, rx.RS_DELAY_SEQ)}
+        delta = {k: v - self._rx_seen.get(k, 0) for k, v in counts.items()}
+        self._rx_seen.update(counts)
+        self.drops[UNKNOWN_ID] += delta[rx.RS_OTHER_IDS]
+        if delta[rx.RS_ERROR_FRAMES]:
+            self.error_frames += delta[rx.RS_ERROR_FRAMES]
+            data = int(sock[rx.RS_ERR_DATA]).to_bytes(8, "little", signed=True)
+            self.supervisor.on_error_frame(can.Message(arbitration_id=int(sock[rx.RS_ERR_ID]), is_error_frame=True,
+                                                       data=data))
+        if delta[rx.RS_ERRORS]:
+            self.supervisor.report_fault(f"receive in the real-time loop: {os.strerror(int(sock[rx.RS_ERRNO]))}")
+            self._wake.set()
+        seq = counts[rx.RS_DELAY_SEQ]
+        for q in range(max(seq - delta[rx.RS_DELAY_SEQ], seq - len(receiver.delays)), seq):
+            self._rx_latency.append(int(receiver.delays[q % len(receiver.delays)]) * 1e-9)
+
     def counters(self) -> dict[str, Any]:
         """Cumulative counters (tests and the benchmark read these)."""
         with self._lock:
+            self._sync_loop()
             return {
                 "frames_in": dict(self.frames_in),
                 "frames_out": {st.frame.label: st.frames_out for i in self.instances for st in i.statuses},
@@ -813,6 +934,8 @@ class CanBridge:
                 "frames_in": inst.frames_in,
                 "frames_valid": inst.valid,
                 "frames_coalesced": inst.coalesced,
+                "commands_read_by": "the real-time loop" if self._rx_loop is not None else "the receive thread",
+                "values_rejected": inst.values_rejected,
                 "last_drop": inst.last_drop,
             }
             for reason, n in sorted(inst.drops.items()):

@@ -197,6 +197,11 @@ class E2EProfile:
         return self._counter_mask
 
     @property
+    def counter_bit_patterns(self) -> tuple[int, ...]:
+        """The counter's bits in the frame word for every value its bits can hold (beyond the modulo too)."""
+        return tuple(self._counter_patterns)
+
+    @property
     def counter_patterns(self) -> tuple[int, ...]:
         """The counter's bits in the frame word for each value 0 .. modulo-1."""
         return tuple(self._counter_patterns[:self.counter_modulo])

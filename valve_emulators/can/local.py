@@ -66,8 +66,16 @@ def status_alignment_s(rate_hz: float) -> float:
     return 1.0 / rate_hz
 
 
-def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime, *, from_loop: bool = True) -> list[str]:
-    """Status frames of ``namespace`` from ``runtime``, one output-thread sink per frame.
+def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime, *, from_loop: bool = True,
+                    receive_in_loop: bool = True) -> list[str]:
+    """Status frames of ``namespace`` from ``runtime``, one output-thread sink per frame; its commands into it.
+
+    With ``receive_in_loop`` the command frame, where the loop can check it
+    (:func:`.compiled.command_unsupported`), is described to the runtime's
+    receiver: if this endpoint serves this runtime alone and the bus is a
+    socket, the real-time loop reads and applies it itself
+    (:meth:`.bridge.CanBridge.receive_in_loop`); else the endpoint's receive
+    thread puts it into the runtime's inbox.
 
     With ``from_loop`` every frame the compiled loop can pack
     (:func:`.compiled.unsupported`) is sent by the real-time loop itself at
@@ -101,6 +109,16 @@ def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime, *,
             row = runtime.add_frame(1.0 / frame.cycle_s)
             compiled.describe(runtime.transmitter, row, frame, dict((t, i) for i, t in index))
             bridge.send_from_loop(namespace, frame.name, runtime.transmitter, row)
+    command = inst.command
+    inputs_named = {s.topic for s in command.signals} <= set(runtime.model.input_names())
+    if receive_in_loop and inputs_named and compiled.command_unsupported(command) is None:
+        model = runtime.model
+        row = runtime.add_command_frame()
+        inputs = {n: i for i, n in enumerate(model.input_names())}
+        bounds = {s.name: (float(s.minimum), float(s.maximum)) for s in model.inputs}
+        compiled.describe_command(runtime.receiver, row, command, inputs, bounds, inst.fail_safe,
+                                  inst.command_timeout_s, max(command.cycle_s or 0.0, 0.01))
+        bridge.receive_in_loop(namespace, runtime.receiver, row)
     return warnings
 
 

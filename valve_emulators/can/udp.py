@@ -426,6 +426,12 @@ class LoopbackUdpBus(can.BusABC):
                      for key in (group_key(arbitration_id, extended), _ALL_KEY)]
         return self._tx.fileno(), packet, _HEADER.size, addresses
 
+    def raw_receive(self) -> tuple[int, int]:
+        """``(socket, channel tag)``: how compiled code reads this bus's frames itself (:mod:`..stepper.receive`):
+        the receive socket (non-blocking, kernel-stamped, joined to the groups of the filters) and the tag a
+        datagram of this channel carries. Whoever reads it must be the socket's only reader."""
+        return self._rx.fileno(), self._tag
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:

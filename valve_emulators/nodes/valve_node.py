@@ -167,6 +167,10 @@ class ValveNode(Node):
             type=ParameterType.PARAMETER_BOOL, read_only=True, description=(
                 "status frames packed and sent by the real-time loop at the end of the tick they describe "
                 "(udp_loopback; docs/can.md); false, and on other buses: by the output thread (set at start only)")))
+        self.declare_parameter("can_receive_in_loop", True, ParameterDescriptor(
+            type=ParameterType.PARAMETER_BOOL, read_only=True, description=(
+                "command frames read, checked and applied by the real-time loop in the tick they arrive in "
+                "(SocketCAN, udp_loopback; docs/can.md); false: by a receive thread (set at start only)")))
         overrides = {}
         for pname, par in defaults.parameters.items():
             full = f"{PHYSICS}.{pname}"
@@ -271,7 +275,8 @@ class ValveNode(Node):
                            transmit=transmit_mode(interface), align_status_s=status_alignment_s(self.runtime.rate_hz),
                            receive_priority=feeder_priority(self.runtime.realtime_priority, 1))
         from_loop = bool(self.get_parameter("can_status_from_loop").value)
-        for warning in connect_runtime(bridge, ns, self.runtime, from_loop=from_loop):
+        in_loop = bool(self.get_parameter("can_receive_in_loop").value)
+        for warning in connect_runtime(bridge, ns, self.runtime, from_loop=from_loop, receive_in_loop=in_loop):
             self.get_logger().warn(warning)
         bridge.start()
         self.can = _CanEndpoint(bridge, ns)

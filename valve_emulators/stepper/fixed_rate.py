@@ -25,6 +25,7 @@ import numpy as np
 from . import realtime as _rt
 from . import trbdf2 as _t
 from .kernels import kernels_for
+from .receive import Receiver
 from .ticks import EVENT_EPS
 from .transmit import Transmitter
 from .trbdf2 import FAILED, OK
@@ -35,6 +36,7 @@ if TYPE_CHECKING:
 __all__ = ["FixedRateStepper", "TickStats", "settle"]
 
 _NO_FRAMES = Transmitter(rows=0)  # (the loop reads its arrays, never writes them)
+_NO_COMMANDS = Receiver(rows=0)  # (never armed: the loop reads its socket row only)
 
 
 @dataclass
@@ -113,6 +115,7 @@ class FixedRateStepper:
         self._snap = np.zeros((_rt.REPLAY_TICKS, 4 + 2 * n + _t.WORK_ROWS, max(n, len(self.u), _t.CTL_SIZE)))
         self._snap_i = np.zeros((_rt.REPLAY_TICKS, _rt.SN_SIZE), dtype=np.int64)
         self._chunk_end: tuple[np.ndarray, np.ndarray, int, int, float] | None = None
+        self._events: _rt.Inbox | None = None  # the real-time loop's own input ring, unless the caller keeps one
         self._resets = 0
         self._grouped = False
         self.time = 0.0
@@ -261,7 +264,7 @@ class FixedRateStepper:
     def realtime_chunk(self, clock: np.ndarray, t_base: float, inbox: _rt.Inbox, hist: np.ndarray,
                        timespec: np.ndarray, watched: np.ndarray | None = None, safe: np.ndarray | None = None,
                        outputs: _rt.OutputRing | None = None, transmitter: Transmitter | None = None,
-                       kernel: Any = None) -> int:
+                       kernel: Any = None, events: _rt.Inbox | None = None, receiver: Receiver | None = None) -> int:
         """Run grid ticks on the CLOCK_MONOTONIC grid in ``clock`` until ``CK_STOP`` or ``CK_K_END``, without the GIL.
 
         Tick ``k`` of the grid is model time ``t_base + [k, k+1] dt``; late
@@ -269,7 +272,10 @@ class FixedRateStepper:
         from ``inbox`` at their receive times; ``watched``/``safe`` are the
         watchdog's inputs and values; every tick's outputs go to ``outputs``;
         statistics to ``clock`` and ``hist``; the armed frames of ``transmitter``
-        leave from the loop (:mod:`.transmit`). See
+        leave from the loop (:mod:`.transmit`), the command frames of an armed
+        ``receiver`` are read by it (:mod:`.receive`). ``events``: the loop's own
+        ring, into which it moves what ``inbox`` holds when it wakes (default:
+        one this stepper keeps across calls). See
         :mod:`valve_emulators.stepper.realtime`. Afterwards :attr:`time` is
         ``t_base + clock[CK_K] dt``. ``kernel``: the compiled loop to run
         (default: on CLOCK_MONOTONIC; tests: :meth:`.kernels.Kernels.virtual_clock_chunk`).
@@ -283,12 +289,19 @@ class FixedRateStepper:
             outputs = _rt.OutputRing(n_out, 2)
         if transmitter is None:
             transmitter = _NO_FRAMES
+        if receiver is None:
+            receiver = _NO_COMMANDS
+        if events is None:
+            if self._events is None:
+                self._events = _rt.Inbox()
+            events = self._events
         snap, snap_i = self._replay_snapshot(clock, t_base)
         rc = (self._k.rt_chunk if kernel is None else kernel)(
             self.x, self.u, self._p, self._ctl, self._atol, self._xscale, self._jac, self._lu, self._piv,
-            self._work, self._stats, clock, float(t_base), self.dt, inbox.time_ns, inbox.index,
-            inbox.value, inbox.counters, self._rest, hist, timespec, watched, safe, outputs.values, outputs.time,
-            snap, snap_i, transmitter.ints, transmitter.sigs, transmitter.data,
+            self._work, self._stats, clock, float(t_base), self.dt, events.time_ns, events.index, events.value,
+            events.counters, inbox.time_ns, inbox.index, inbox.value, inbox.counters, self._rest, hist, timespec,
+            watched, safe, outputs.values, outputs.time, snap, snap_i, transmitter.ints, transmitter.sigs,
+            transmitter.data, receiver.ints, receiver.sigs, receiver.data, receiver.io, receiver.buf, receiver.delays,
         )
         self._chunk_end = (self.x.copy(), self.u.copy(), id(clock), int(clock[_rt.CK_ORIGIN]), float(t_base))
         self._t0 = float(t_base)

@@ -10,9 +10,13 @@ at most while the loop keeps up. It runs until Python asks it to return
 nothing from Python in between: the watchdog and the outputs are in here, so
 no other thread of the process can delay a tick by holding the GIL.
 
-* On time: sleep to the tick's end (absolute deadline), take the input
-  events received inside the tick from a lock-free ring written by Python
-  (:class:`Inbox`), place each at its receive instant inside the tick (the
+* On time: sleep to the tick's end (absolute deadline), move what Python
+  threads queued in a lock-free ring (:class:`Inbox`) into the loop's own
+  ring, read the command frames waiting on an armed
+  :class:`~.receive.Receiver`'s socket into it too (checked and decoded here,
+  each at the kernel's receive stamp: :mod:`.receive`, which also applies the
+  command timeout's fail-safe), take the input
+  events received inside the tick, place each at its receive instant inside the tick (the
   tick is split there), integrate with the same ``integrate`` as every other
   path, write the outputs into the output ring, and record the compute time
   and the lag (wall time at the end of the tick minus the wall instant its
@@ -50,7 +54,11 @@ in 1/:data:`LAG_BINS_PER_TICK` ticks; cumulative) and ``clock``; the
 per-report maxima are zeroed by the loop when Python sets ``CK_RESET``.
 
 Ring protocol (single consumer): a producer fills slot ``head % N`` then
-advances ``head``; the loop consumes from ``tail``. The output ring the other
+advances ``head`` (Python producers of the :class:`Inbox` take its lock among
+themselves); the loop consumes from ``tail``. The loop's own ring (``ev_*``;
+the runtime's ``events``) has the loop as its only producer and consumer: it
+keeps the events not yet due in receive order (:func:`~.receive.sort_pending`)
+and what the replays below need. The output ring the other
 way round: the loop fills slot ``seq % N`` then advances ``CK_OUT_SEQ``.
 Plain stores are not reordered with each other on the machines this runs on
 (x86-64 TSO; on weakly ordered machines the 64-bit counter update still
@@ -65,6 +73,7 @@ import time
 import numpy as np
 
 from ..jit import FreeName, njit, template
+from .receive import RS_ARMED, RS_EV_DROPPED, RS_TIMESPEC, put_event, realtime_ns, receive, sort_pending, supervise
 from .ticks import EVENT_EPS
 from .transmit import transmit
 from .trbdf2 import CTL_H, FAILED, OK, WORK_ROWS, keep_step_after_split
@@ -136,6 +145,20 @@ sleep_until_ns = FreeName("sleep_until_ns")
 
 
 @njit
+def take_inbox(in_ns, in_idx, in_val, in_ctr, ev_ns, ev_idx, ev_val, ev_ctr, rx_ints):  # pragma: no cover
+    """Move what Python threads queued in the :class:`Inbox` into the loop's own ring (full: counted)."""
+    n_in = in_ns.shape[0]
+    tail = in_ctr[1]
+    head = in_ctr[0]
+    while tail < head:
+        slot = tail % n_in
+        if not put_event(ev_ns, ev_idx, ev_val, ev_ctr, in_ns[slot], in_idx[slot], in_val[slot]):
+            rx_ints[0, RS_EV_DROPPED] += 1
+        tail += 1
+    in_ctr[1] = tail
+
+
+@njit
 def _account(rc, worst, x, x_rest, clock):  # pragma: no cover - compiled
     """A piece's solver status: a failed piece resets the state to rest (counted); returns the worse status."""
     if rc == FAILED:
@@ -146,8 +169,9 @@ def _account(rc, worst, x, x_rest, clock):  # pragma: no cover - compiled
 
 @template("integrate", "output", "monotonic_ns", "sleep_until_ns")
 def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_base, dt,
-             ev_ns, ev_idx, ev_val, ev_ctr, x_rest, hist, ts, watched, safe, obuf, otime,
-             snap, snap_i, tx_ints, tx_sigs, tx_data):  # pragma: no cover
+             ev_ns, ev_idx, ev_val, ev_ctr, in_ns, in_idx, in_val, in_ctr, x_rest, hist, ts, watched, safe,
+             obuf, otime, snap, snap_i, tx_ints, tx_sigs, tx_data,
+             rx_ints, rx_sigs, rx_data, rx_io, rx_buf, rx_delays):  # pragma: no cover
     """Run grid ticks until ``CK_STOP`` or ``clock[CK_K]`` reaching ``CK_K_END``; returns the worst status."""
     period = clock[CK_PERIOD]
     origin = clock[CK_ORIGIN]
@@ -197,6 +221,16 @@ def rt_chunk(x, u, p, ctl, atol, xscale, jac, lu, piv, work, stats, clock, t_bas
         start = end - period
         ta = t_base + k * dt
         tb = t_base + (k + 1) * dt
+        # this tick's inputs into the loop's own ring, in receive order: what Python threads queued, the
+        # command frames waiting on the socket, the command timeouts' fail-safe values
+        before = ev_ctr[0]
+        take_inbox(in_ns, in_idx, in_val, in_ctr, ev_ns, ev_idx, ev_val, ev_ctr, rx_ints)
+        if rx_ints[0, RS_ARMED] != 0:
+            receive(rx_ints, rx_sigs, rx_data, rx_io, rx_buf, rx_delays, monotonic_ns(ts),
+                    realtime_ns(rx_ints[0, RS_TIMESPEC:RS_TIMESPEC + 2]), ev_ns, ev_idx, ev_val, ev_ctr)
+            supervise(rx_ints, rx_sigs, start, end, ev_ns, ev_idx, ev_val, ev_ctr)
+        if ev_ctr[0] > before and ev_ctr[0] - ev_ctr[1] > 1:
+            sort_pending(ev_ns, ev_idx, ev_val, ev_ctr)
         head = ev_ctr[0]
         tail = ev_ctr[1]
         # events stamped in one of the last REPLAY_TICKS ticks that reached the ring after it ran: run the
