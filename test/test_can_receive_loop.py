@@ -154,6 +154,12 @@ def test_a_single_valve_endpoint_reads_its_commands_in_the_loop():
             n for r, n in counters["drops"].items() if r != "bad_crc")
         diag = {d.hardware_id: d for d in rig.bridge.diagnostics()}["/brake_valve"]
         assert diag.values["commands_read_by"] == "the real-time loop"
+        # the loop sends the status frames too: the output thread serves the endpoint's view at 20 Hz,
+        # not at the frame's 100 Hz cycle
+        assert runtime.transmitter.armed(0)
+        runtime.diagnostics()
+        time.sleep(1.0)
+        assert int(runtime.diagnostics().values["output_handovers"]) <= 40
         ecu.stop()  # no more commands: the loop's timeout applies the fail-safe, the endpoint sets Fault
         assert ecu.wait_status("/brake_valve", lambda r: r.fault, 5.0)
         assert rig.bridge.counters()["timeouts"]["/brake_valve"] == 1

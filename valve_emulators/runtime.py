@@ -266,9 +266,13 @@ class ValveRuntime:
     def publish_rate_hz(self, value: float) -> None:
         self._publish_rate_hz = float(value)
         if self._publish_sink is not None:
-            self._publish_sink.rate_hz = self._publish_rate_hz
-            self._publish_sink.every = self._every(self._publish_rate_hz)
-            self._output_thread.changed.set()
+            self.set_sink_rate(self._publish_sink, self._publish_rate_hz)
+
+    def set_sink_rate(self, sink: _Sink, rate_hz: float) -> None:
+        """Call ``sink`` at ``rate_hz`` from its next call on (any thread)."""
+        sink.rate_hz = float(rate_hz)
+        sink.every = self._every(sink.rate_hz)
+        self._output_thread.changed.set()
 
     def _every(self, rate_hz: float) -> int:
         return max(1, int(round(self.stepper.rate_hz / float(rate_hz))))

@@ -132,6 +132,7 @@ class _Status:
         self.loop_sent = 0  # the loop's frames counted into frames_out so far
         self.loop_errors = 0
         self.loop_hold_until = -np.inf  # the instance is marked down: the Python way until then
+        self.loop_on_armed: Callable[[bool], None] | None = None  # told when the loop starts or stops sending
 
 
 class _Instance:
@@ -339,7 +340,8 @@ class CanBridge:
         self.supervisor.report_fault(error)
         self._wake.set()
 
-    def send_from_loop(self, namespace: str, frame_name: str, transmitter: Transmitter, row: int) -> None:
+    def send_from_loop(self, namespace: str, frame_name: str, transmitter: Transmitter, row: int,
+                       on_armed: Callable[[bool], None] | None = None) -> None:
         """Let a real-time loop send the status frame ``frame_name`` of ``namespace`` (:mod:`.compiled`).
 
         ``row`` of ``transmitter`` must describe the frame already
@@ -348,11 +350,16 @@ class CanBridge:
         end of every tick it is due and this endpoint only keeps its flags
         (Fault, Stale) and counts; elsewhere, and while the instance is
         marked down, the frame goes the Python way (its E2E counter goes on).
+        ``on_armed(True)`` is called when the loop starts sending it, ``on_armed(False)``
+        when it stops (the caller's outputs then need to reach :meth:`update_outputs`
+        at the frame's cycle again; while armed, a few times per ``output_timeout_s`` keep
+        this endpoint's view: Stale, counts, the values for a hand-over).
         """
         st = next((st for st in self._by_ns[namespace].statuses if st.frame.name == frame_name), None)
         if st is None:
             raise KeyError(f"{namespace} has no status frame {frame_name!r}")
         st.loop = (transmitter, row)
+        st.loop_on_armed = on_armed
 
     def receive_in_loop(self, namespace: str, receiver: Receiver, row: int) -> None:
         """Let a real-time loop read the command frames of ``namespace`` itself (:mod:`..stepper.receive`).
@@ -621,6 +628,8 @@ class CanBridge:
             st.encoder.next_counter = transmitter.disarm(row)
             st.loop_armed = False
             self._count_loop(st)
+            if st.loop_on_armed is not None:
+                st.loop_on_armed(False)
 
     def _count_loop(self, st: _Status) -> None:
         transmitter, row = st.loop
@@ -647,6 +656,8 @@ class CanBridge:
             compiled.bind(transmitter, row, st.loop_endpoint)
             transmitter.arm(row, st.encoder.next_counter)
             st.loop_armed = True
+            if st.loop_on_armed is not None:
+                st.loop_on_armed(True)
         self._count_loop(st)
         st.last_push_wall = self.wallclock()
 

@@ -30,6 +30,10 @@ from .bridge import CanBridge
 from .mapping import BridgeConfig, InstanceConfig
 from .mapping import load as load_mapping
 
+#: how often the endpoint's view of a status frame the real-time loop sends is refreshed (Hz; at least
+#: four times per output timeout)
+VIEW_RATE_HZ = 20.0
+
 
 class RuntimeLink:
     """:class:`~.bridge.ValveLink` into in-process runtimes, by namespace: every frame, at its receive time."""
@@ -81,7 +85,9 @@ def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime, *,
     (:func:`.compiled.unsupported`) is sent by the real-time loop itself at
     the end of the tick it describes, where the bus is a socket the loop can
     write (``udp_loopback``); the sink then only keeps the endpoint's
-    view (flags, Stale, counts). Elsewhere the sink sends it.
+    view (flags, Stale, counts) at :data:`VIEW_RATE_HZ` (at the frame's cycle
+    it cost the servo valve's node 11 % of a core, more than its real-time
+    thread). Elsewhere the sink sends it at the frame's cycle.
 
     Returns warnings (a status cycle that is not a whole number of ticks
     drifts against the broadcast manager's cycle).
@@ -104,11 +110,20 @@ def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime, *,
             bridge.update_outputs(ns, {topic: float(y[i]) for i, topic in index},
                                   age_s=_age(runtime, t))
 
-        runtime.add_sink(1.0 / frame.cycle_s, sink, f"CAN {frame.name}")
+        handle = runtime.add_sink(1.0 / frame.cycle_s, sink, f"CAN {frame.name}")
         if from_loop and compiled.unsupported(frame) is None:
             row = runtime.add_frame(1.0 / frame.cycle_s)
             compiled.describe(runtime.transmitter, row, frame, dict((t, i) for i, t in index))
-            bridge.send_from_loop(namespace, frame.name, runtime.transmitter, row)
+
+            # while the loop sends the frame the sink only keeps the endpoint's view (Stale, counts, the
+            # values for a hand-over): a few times per output timeout, not at the frame's cycle
+            view = min(1.0 / frame.cycle_s, max(VIEW_RATE_HZ, 4.0 / inst.output_timeout_s))
+
+            def on_armed(armed: bool, handle: Any = handle, rate: float = 1.0 / frame.cycle_s,
+                         view: float = view) -> None:
+                runtime.set_sink_rate(handle, view if armed else rate)
+
+            bridge.send_from_loop(namespace, frame.name, runtime.transmitter, row, on_armed=on_armed)
     command = inst.command
     inputs_named = {s.topic for s in command.signals} <= set(runtime.model.input_names())
     if receive_in_loop and inputs_named and compiled.command_unsupported(command) is None:
