@@ -159,7 +159,9 @@ def test_a_single_valve_endpoint_reads_its_commands_in_the_loop():
         assert runtime.transmitter.armed(0)
         runtime.diagnostics()
         time.sleep(1.0)
-        assert int(runtime.diagnostics().values["output_handovers"]) <= 40
+        values = runtime.diagnostics().values
+        assert int(values["output_handovers"]) <= 40
+        assert values["status_frames_from_loop"] == "1" and values["command_frames_read_by_loop"] == "1"
         ecu.stop()  # no more commands: the loop's timeout applies the fail-safe, the endpoint sets Fault
         assert ecu.wait_status("/brake_valve", lambda r: r.fault, 5.0)
         assert rig.bridge.counters()["timeouts"]["/brake_valve"] == 1

@@ -54,7 +54,7 @@ from .stepper import FixedRateStepper
 from .stepper import realtime as rt
 from .stepper import receive as rx
 from .stepper.receive import Receiver
-from .stepper.transmit import TI_EVERY, Transmitter
+from .stepper.transmit import TI_ARMED, TI_EVERY, Transmitter
 
 OK_LEVEL, WARN_LEVEL, ERROR_LEVEL = 0, 1, 2
 DEFAULT_MAX_CATCH_UP_S = 0.1
@@ -677,6 +677,9 @@ class ValveRuntime:
             # status frames the real-time loop held back a tick: they would have left after the next tick's
             # end, older than the newest tick (that tick's outputs went instead)
             "status_frames_held": int(c[rt.CK_TX_HELD]),
+            # status frames the real-time loop sends itself now (armed), and command frames it reads itself
+            "status_frames_from_loop": int(self.transmitter.ints[:self.transmitter.claimed, TI_ARMED].sum()),
+            "command_frames_read_by_loop": (int(self.receiver.socket[rx.RS_ROWS]) if self.receiver.armed else 0),
             "rejected_inputs": rejected_total,
             "dropped_inputs": self.inbox.dropped + int(self.receiver.socket[rx.RS_EV_DROPPED]),
             "watchdog": "tripped" if self.watchdog_tripped else "ok",

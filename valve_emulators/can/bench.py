@@ -3,8 +3,8 @@
 Measured on the bus, as an ECU sees it, with every valve of the rig running
 at once (default: the default rig's six valves, each its own CAN endpoint),
 as :class:`~valve_emulators.rig.session.RigSession` runs them (node processes
-on SocketCAN; in this process on python-can's virtual bus where there is no
-vcan0, which the report says):
+on SocketCAN, else on ``udp_loopback``; in this process on python-can's
+virtual bus with ``--bus virtual``; the report says which):
 
 * latency per valve: from a command frame on the bus (its bus timestamp) to
   the first status frame that differs from the steady status before it,
@@ -14,8 +14,10 @@ vcan0, which the report says):
   ``model_response_ticks``, a step in the middle of a tick); the emulator's
   own latency is the rest, and the goal is its p99 <= one status cycle + 2
   ticks. The report splits the mean into the model's response, the output
-  thread's hand-over (Python, from the nodes' diagnostics) and the wait for the
-  next status instant of the cycle (the frame wait);
+  thread's hand-over (Python, from the nodes' diagnostics; none where the
+  valve's real-time loop sends its status frames itself,
+  ``status_frames_from_loop``) and the wait for the next status instant of the
+  cycle (the frame wait);
 * throughput: valid, changing command frames offered at increasing rates
   for ``--seconds`` each; the highest rate with no frame lost or dropped
   (the endpoints' counters) is "sustained".
@@ -293,7 +295,8 @@ def main(argv: list[str] | None = None) -> int:
                    if lat else np.zeros(0))
             node = session.monitor.all().get(rv.node_name)
             if node is not None and node.received > t_start:
-                delays[rv.namespace] = float(node.values.get("output_delay_mean_us", "nan")) * 1e-6
+                delays[rv.namespace] = (0.0 if int(node.values.get("status_frames_from_loop", "0")) else
+                                        float(node.values.get("output_delay_mean_us", "nan")) * 1e-6)
             rows.append((rv, inst, rate, signal, lat, unsteady, k, own))
         for fps in args.fps:
             print(f"throughput: {fps:g} command frames/s offered for {args.seconds:g} s ...", flush=True)
@@ -305,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
         session.stop()
     print("\n| instance | valve | step | samples | p50 ms | p99 ms | max ms | model response from rest up / down ms "
           "| model response to these steps p50 / max ms | emulator p99 ms (latency - model, step by step) "
-          "| goal: cycle + 2 ticks | mean split: model / hand-over (Python) / frame wait ms |")
+          "| goal: cycle + 2 ticks | mean split: model / hand-over (Python; 0: sent by the loop) / frame wait ms |")
     print("|" + "---|" * 12)
     for rv, inst, rate, signal, lat, unsteady, k, own in rows:
         cycle = inst.statuses[0].cycle_s

@@ -14,8 +14,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("demo", help="run the valve emulators with a scripted driver, live status, CSV and PNG",
                        description="Start the default rig (each valve its own node and its own CAN endpoint: node "
-                       "processes on SocketCAN vcan0, or all in this process on python-can's virtual bus when there "
-                       "is no vcan0; printed at the start), drive every valve with a scripted command profile from an "
+                       "processes on SocketCAN vcan0, else on udp_loopback (CAN frames as UDP multicast on this host's "
+                       "loopback), else all in this process on python-can's virtual bus; printed at the start), drive "
+                       "every valve with a scripted command profile from an "
                        "ECU emulator over CAN, print a live status line, and write a CSV per valve and a PNG plot.")
     p.add_argument("valves", nargs="*", metavar="VALVE", help=f"valves to run (default: {', '.join(SCRIPTS)})")
     p.add_argument("--out", default="valve_emulators_demo", metavar="DIR", help="output directory")
