@@ -110,6 +110,13 @@ def describe(transmitter: Transmitter, row: int, frame: FrameConfig, output_inde
     ints[row, tx.TI_CRC_INIT] = profile.crc_init
     ints[row, tx.TI_CRC_XOR] = profile.crc_xor
     ints[row, tx.TI_ID_LENGTH] = len(profile.data_id)
+    _crc_bytes(data, row, profile)
+
+
+def _crc_bytes(data: Any, row: int, profile: E2EProfile) -> None:
+    """The CRC table and data ID of ``profile`` into ``data[row]`` (a transmitter's or a receiver's)."""
+    from ..stepper import transmit as tx
+
     data[row, tx.TB_CRC_TABLE:tx.TB_CRC_TABLE + 256] = list(crc8_table(profile.poly))
     data[row, tx.TB_DATA_ID:tx.TB_DATA_ID + len(profile.data_id)] = list(profile.data_id)
 
@@ -250,8 +257,7 @@ def describe_command(receiver: Receiver, row: int, frame: FrameConfig, input_ind
     ints[rx.RI_TIMEOUT] = int(round(timeout_s * 1e9)) if fail_safe else 0
     ints[rx.RI_EVERY] = int(round(fail_safe_every_s * 1e9))
     ints[rx.RI_LAST_FAILSAFE] = rx.NEVER
-    data[row, rx.TB_CRC_TABLE:rx.TB_CRC_TABLE + 256] = list(crc8_table(profile.poly))
-    data[row, rx.TB_DATA_ID:rx.TB_DATA_ID + len(profile.data_id)] = list(profile.data_id)
+    _crc_bytes(data, row, profile)
 
 
 def drop_reasons() -> dict[int, str]:

@@ -50,6 +50,7 @@ from numba import carray, types
 
 from ..jit import njit
 from .clock import _data_pointer
+from .transmit import TB_DATA_ID, crc8
 
 ROWS = 4  # command frames per receiver
 SIGNALS = 16  # signals per frame
@@ -144,10 +145,8 @@ RF_FAILSAFE = 12  # the value on a command timeout (NaN: none)
 RF_VALUE = 13  # the loop's scratch: the value decoded from the newest frame
 RF_SIZE = 14
 
-# uint8 ``data[row, :]``
-TB_CRC_TABLE = 0  # 256 bytes
-TB_DATA_ID = 256  # up to 8 bytes
-TB_SIZE = 264
+# uint8 ``data[row, :]``: the CRC table and data ID, laid out as a transmitter's (:func:`.transmit.crc8`)
+TB_SIZE = TB_DATA_ID + 8
 
 # uint64 ``io``: struct msghdr (7 words), struct iovec (2), the control buffer (8: one SCM_TIMESTAMPNS)
 IO_CONTROLLEN = 5
@@ -213,12 +212,7 @@ def check_frame(ints, sigs, data, row, frame, length, not_data):  # pragma: no c
         return RI_WRONG_LENGTH
     ci = ints[r, RI_CRC_INDEX]
     if ci >= 0:
-        c = ints[r, RI_CRC_INIT]
-        for i in range(ints[r, RI_ID_LENGTH]):
-            c = np.int64(data[row, TB_CRC_TABLE + ((c ^ np.int64(data[row, TB_DATA_ID + i])) & 0xFF)])
-        for i in range(length):
-            if i != ci:
-                c = np.int64(data[row, TB_CRC_TABLE + ((c ^ np.int64(frame[i])) & 0xFF)])
+        c = crc8(data, row, ints[r, RI_CRC_INIT], ints[r, RI_ID_LENGTH], frame, length, ci)
         if np.int64(frame[ci]) != ((c ^ ints[r, RI_CRC_XOR]) & 0xFF):
             return RI_BAD_CRC
     word = np.uint64(0)

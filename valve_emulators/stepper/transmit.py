@@ -89,6 +89,19 @@ _sendto = types.ExternalFunction(
 
 
 @njit
+def crc8(data, row, init, id_length, frame, length, skip):  # pragma: no cover - compiled
+    """Table-driven CRC-8 (table and data ID in ``data[row]``, :data:`TB_CRC_TABLE`, :data:`TB_DATA_ID`) over
+    the data ID and ``frame[:length]`` but its byte ``skip`` (the CRC's own), before the final XOR."""
+    c = init
+    for i in range(id_length):
+        c = np.int64(data[row, TB_CRC_TABLE + ((c ^ np.int64(data[row, TB_DATA_ID + i])) & 0xFF)])
+    for i in range(length):
+        if i != skip:
+            c = np.int64(data[row, TB_CRC_TABLE + ((c ^ np.int64(frame[i])) & 0xFF)])
+    return c
+
+
+@njit
 def pack(ints, sigs, data, row, y):  # pragma: no cover - compiled
     """The frame bytes of ``row`` for outputs ``y`` into its packet template (counter advanced); the length."""
     word = np.uint64(0)
@@ -113,12 +126,7 @@ def pack(ints, sigs, data, row, y):  # pragma: no cover - compiled
         data[row, off + i] = np.uint8((word >> np.uint64(8 * i)) & np.uint64(0xFF))
     ci = ints[row, TI_CRC_INDEX]
     if ci >= 0:
-        c = ints[row, TI_CRC_INIT]
-        for i in range(ints[row, TI_ID_LENGTH]):
-            c = np.int64(data[row, TB_CRC_TABLE + ((c ^ np.int64(data[row, TB_DATA_ID + i])) & 0xFF)])
-        for i in range(n):
-            if i != ci:
-                c = np.int64(data[row, TB_CRC_TABLE + ((c ^ np.int64(data[row, off + i])) & 0xFF)])
+        c = crc8(data, row, ints[row, TI_CRC_INIT], ints[row, TI_ID_LENGTH], data[row, off:off + n], n, ci)
         data[row, off + ci] = np.uint8((c ^ ints[row, TI_CRC_XOR]) & 0xFF)
     return n
 
