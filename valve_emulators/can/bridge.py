@@ -396,7 +396,6 @@ class CanBridge:
                             self._start_task(bus, st)
         if receiver is not None and raw is not None:  # the loop reads the bus's socket: nothing else may
             with self._lock:
-                self._sync_loop()
                 receiver.arm(raw.fd, raw.fmt, raw.tag)
                 self._rx_loop = receiver
                 self.receive_scheduling = "the real-time loop"
