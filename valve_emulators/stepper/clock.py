@@ -20,6 +20,7 @@ from numba.extending import intrinsic
 
 from ..jit import njit
 
+CLOCK_REALTIME = 0
 CLOCK_MONOTONIC = 1
 TIMER_ABSTIME = 1
 
@@ -44,6 +45,13 @@ def _data_pointer(typingctx, array):  # noqa: ANN001, ANN202 - numba intrinsic
 def monotonic_ns(timespec):
     """Nanoseconds of CLOCK_MONOTONIC; ``timespec`` is an int64[2] scratch array."""
     _clock_gettime(CLOCK_MONOTONIC, _data_pointer(timespec))
+    return timespec[0] * 1_000_000_000 + timespec[1]
+
+
+@njit
+def realtime_ns(timespec):
+    """Nanoseconds of CLOCK_REALTIME (the clock of the kernel's receive stamps); ``timespec``: int64[2] scratch."""
+    _clock_gettime(CLOCK_REALTIME, _data_pointer(timespec))
     return timespec[0] * 1_000_000_000 + timespec[1]
 
 

@@ -73,7 +73,8 @@ import time
 import numpy as np
 
 from ..jit import FreeName, njit, template
-from .receive import RS_ARMED, RS_EV_DROPPED, RS_TIMESPEC, put_event, realtime_ns, receive, sort_pending, supervise
+from .clock import realtime_ns
+from .receive import RS_ARMED, RS_EV_DROPPED, RS_TIMESPEC, put_event, receive, sort_pending, supervise
 from .ticks import EVENT_EPS
 from .transmit import transmit
 from .trbdf2 import CTL_H, FAILED, OK, WORK_ROWS, keep_step_after_split

@@ -158,15 +158,13 @@ IO_SIZE = IO_CONTROL + IO_CONTROL_BYTES // 8
 
 _recvmsg = types.ExternalFunction("recvmsg", types.intp(types.int32, types.voidptr, types.int32))
 _errno_location = types.ExternalFunction("__errno_location", types.CPointer(types.int32)())
-_clock_gettime = types.ExternalFunction("clock_gettime", types.int32(types.int32, types.voidptr))
-CLOCK_REALTIME = 0
 
 
 @njit
-def realtime_ns(timespec):  # pragma: no cover - compiled
-    """Nanoseconds of CLOCK_REALTIME (the clock of the kernel's receive stamps)."""
-    _clock_gettime(CLOCK_REALTIME, _data_pointer(timespec))
-    return timespec[0] * 1_000_000_000 + timespec[1]
+def _u32(buf, at):  # pragma: no cover - compiled
+    """The little-endian 32-bit word at ``buf[at:at + 4]``."""
+    return (np.int64(buf[at]) | (np.int64(buf[at + 1]) << 8) | (np.int64(buf[at + 2]) << 16)
+            | (np.int64(buf[at + 3]) << 24))
 
 
 @njit
@@ -308,14 +306,11 @@ def receive(ints, sigs, data, io, buf, delays, now_ns, real_ns, ev_ns, ev_idx, e
             sock[RS_DELAY_SEQ] = seq + 1
         # the frame: ID, flags, data
         if udp:
-            if (n < UDP_HEADER or buf[0] != 0x56 or buf[1] != 0x45 or buf[2] != 1
-                    or (np.int64(buf[4]) | (np.int64(buf[5]) << 8) | (np.int64(buf[6]) << 16)
-                        | (np.int64(buf[7]) << 24)) != sock[RS_TAG]):
+            if n < UDP_HEADER or buf[0] != 0x56 or buf[1] != 0x45 or buf[2] != 1 or _u32(buf, 4) != sock[RS_TAG]:
                 sock[RS_FOREIGN] += 1
                 continue
             flags = np.int64(buf[3])
-            can_id = (np.int64(buf[12]) | (np.int64(buf[13]) << 8) | (np.int64(buf[14]) << 16)
-                      | (np.int64(buf[15]) << 24))
+            can_id = _u32(buf, 12)
             ext = 1 if flags & UDP_EXT else 0
             error = flags & UDP_ERR != 0
             not_data = flags & (UDP_RTR | UDP_FD) != 0
@@ -325,7 +320,7 @@ def receive(ints, sigs, data, io, buf, delays, now_ns, real_ns, ev_ns, ev_idx, e
             if n != CAN_MTU and n != CANFD_MTU:
                 sock[RS_FOREIGN] += 1
                 continue
-            word = np.int64(buf[0]) | (np.int64(buf[1]) << 8) | (np.int64(buf[2]) << 16) | (np.int64(buf[3]) << 24)
+            word = _u32(buf, 0)
             ext = 1 if word & CAN_EFF_FLAG else 0
             error = word & CAN_ERR_FLAG != 0
             can_id = word & (0x1FFFFFFF if ext else 0x7FF)
