@@ -110,6 +110,12 @@ class DiagnosticStatus:
     values: dict[str, str] = field(default_factory=dict)
 
 
+def failsafe_period_s(command: FrameConfig) -> float:
+    """How often a command timeout's fail-safe is applied again while it lasts: every command cycle, at most
+    at 100 Hz (the endpoint's publications and the real-time loop's, :mod:`..stepper.receive`)."""
+    return max(command.cycle_s or 0.0, 0.01)
+
+
 class _Status:
     """One status frame of one instance, with its cyclic task."""
 
@@ -157,7 +163,7 @@ class _Instance:
         self.drops: dict[str, int] = {}
         self.last_drop = ""
         self.cycle = config.command.cycle_s or 0.0
-        self.failsafe_every = max(self.cycle, 0.01)
+        self.failsafe_every = failsafe_period_s(config.command)
         # an ECU faster than twice the DBC rate gets its newest values forwarded at twice the DBC rate
         self.min_forward_s = 0.5 * self.cycle
         self.last_forward = -np.inf

@@ -26,7 +26,7 @@ from typing import Any
 from ..models import VALVES, create
 from ..runtime import ValveRuntime
 from . import compiled
-from .bridge import CanBridge
+from .bridge import CanBridge, failsafe_period_s
 from .mapping import BridgeConfig, InstanceConfig
 from .mapping import load as load_mapping
 
@@ -132,7 +132,7 @@ def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime, *,
         inputs = {n: i for i, n in enumerate(model.input_names())}
         bounds = {s.name: (float(s.minimum), float(s.maximum)) for s in model.inputs}
         compiled.describe_command(runtime.receiver, row, command, inputs, bounds, inst.fail_safe,
-                                  inst.command_timeout_s, max(command.cycle_s or 0.0, 0.01))
+                                  inst.command_timeout_s, failsafe_period_s(command))
         bridge.receive_in_loop(namespace, runtime.receiver, row)
     return warnings
 
