@@ -10,11 +10,11 @@ from setuptools import find_packages, setup
 
 PACKAGE = "valve_emulators"
 
-NODES = [
-    "brake_valve_node = valve_emulators.nodes.brake_valve_node:main",
-    "servo_valve_node = valve_emulators.nodes.servo_valve_node:main",
-    "ehpv_node = valve_emulators.nodes.ehpv_node:main",
-    "epva_node = valve_emulators.nodes.epva_node:main",
+#: the shipped valves (valve_emulators/valves/<name>/, the same list as valve_emulators.valves.SHIPPED):
+#: each is registered in the entry-point group and gets its node's console script from it
+VALVES = ["brake_valve", "servo_valve", "ehpv", "epva"]
+VALVE_ENTRY_POINTS = [f"{v} = valve_emulators.valves.{v}:VALVE" for v in VALVES]
+NODES = [f"{v}_node = valve_emulators.valves.{v}:main" for v in VALVES] + [
     "can_bridge_node = valve_emulators.nodes.can_bridge_node:main",
 ]
 
@@ -52,6 +52,8 @@ EXTRAS_REQUIRE = {
 ENTRY_POINTS = {
     "console_scripts": ["valve-emulators = valve_emulators.cli:main"] + NODES,
     "pytest11": ["valve_emulators.testing = valve_emulators.testing"],
+    # a valve of your own registers here too (docs/adding-a-valve.md)
+    "valve_emulators.valves": VALVE_ENTRY_POINTS,
     # can.Bus(interface="udp_loopback", channel="vcan0") from any python-can program (an ECU under test)
     "can.interface": ["udp_loopback = valve_emulators.can.udp:LoopbackUdpBus"],
 }

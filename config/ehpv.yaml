@@ -6,7 +6,7 @@
 # The paper's Figs. 4-7 (solenoid force, springs, internal conductances, flow forces) are
 # not in the text: those tables are our choices, physically sized for a 151 L/min @ 1.5 MPa
 # cartridge (footnote 1), and K_vAB(y_mp, sigma) is calibrated so that the full model
-# reproduces Table 4 (valve_emulators.validation.ehpv.calibrate_kvab). Design notes:
+# reproduces Table 4 (valve_emulators.valves.ehpv.validation.calibrate_kvab). Design notes:
 #  * geometry: seat d_s = 15 mm, poppet guide D = 19 mm, compensating piston bore 5 mm,
 #    pilot aperture 1.0 mm, pilot pin 3 mm (chosen). Every body is pressure-balanced at
 #    uniform pressure: A_A + A_B = A_mpup + A_mplow, A_c,low = A_c,up, A_p,up = A_p,low + A_o.

@@ -7,7 +7,7 @@
 # The paper gives the equations (1-52) and the test matrix (Table 1) but no dimension,
 # mass or coefficient. Everything below is chosen for an intake valve of the Ford 4.6 l
 # four-valve V8 head of sec. 4.1 and says why. Calibration (after the plausible first
-# choice missed sec. 4.2's numbers, see valve_emulators/models/epva.py "Calibration"):
+# choice missed sec. 4.2's numbers, see valve_emulators/valves/epva/model.py "Calibration"):
 #   valve_spring_rate 20 -> 10 N/mm, valve_spring_preload 7.5 -> 17 mm (150 -> 170 N),
 #   cd_inlet 0.8 -> 0.5, cylinder_dead_length 1 -> 2 mm, piston_damping 20 -> 30 N s/m,
 #   and the solenoid/spool set (b = 10 N/A^2, K_s = 1 N/mm, 24 V clamp) for a 2.9 ms

@@ -7,7 +7,7 @@
 # The paper gives B0, N, K_s, L, the pilot pressures, the nominal supply and the lap
 # range; the rest of the geometry is not in the text and is chosen (plausible for a
 # 5 L/min two-stage valve) or, for three main-stage values, calibrated to Table 1
-# (valve_emulators.validation.servo_valve.calibrate reproduces them).
+# (valve_emulators.valves.servo_valve.validation.calibrate reproduces them).
 /**:
   ros__parameters:
     rate_hz: 2000.0              # [Hz] chosen: 2 ticks per period of the ~1 kHz armature-flapper mode and 4 per spool time constant (2.2 ms); load flow equals the 5 kHz result (the L-stable stepper damps what the tick does not resolve). Measured in-process on this 2-core machine under load: 5 kHz held 97 % of its deadlines, 2 kHz 99 % (valve-emulators bench servo_valve; 5 kHz resolves the flapper ringing if a bench needs it)

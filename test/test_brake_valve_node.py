@@ -17,9 +17,9 @@ from sensor_msgs.msg import FluidPressure  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from valve_emulators.models import create  # noqa: E402
-from valve_emulators.models.brake_valve import INCH, PSI  # noqa: E402
 from valve_emulators.simulate import simulate  # noqa: E402
 from valve_emulators.testing import NodeProcess, Probe, diagnostics_values  # noqa: E402
+from valve_emulators.valves.brake_valve.model import INCH, PSI  # noqa: E402
 
 P0 = 101325.35313383999
 STEP_TRAVEL = 0.2 * INCH

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from valve_emulators.models import create
-from valve_emulators.validation import brake_valve as thesis
+from valve_emulators.valves.brake_valve import validation as thesis
 
 
 @pytest.fixture(scope="module")

@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from valve_emulators.cli import main
-from valve_emulators.demo import SCRIPTS
+from valve_emulators.demo import scripts
 from valve_emulators.models import VALVES, create
 from valve_emulators.simulate import read_csv
+
+SCRIPTS = scripts()  # valve -> its package's demo script
 
 pytestmark = pytest.mark.slow  # runs the demo
 

@@ -126,14 +126,15 @@ for target in json.loads(sys.argv[1]):
     module, _, attr = target.partition(":")
     mod = importlib.import_module(module)
     if attr:
-        assert callable(getattr(mod, attr)), target
+        assert getattr(mod, attr, None) is not None, target
 out = sorted({m.split(".")[0] for m in sys.modules} - {m.split(".")[0] for m in before})
 print(json.dumps(out))
 """
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("group, extras", [("console_scripts", ["ros"]), ("pytest11", ["test"]), ("can.interface", [])])
+@pytest.mark.parametrize("group, extras", [("console_scripts", ["ros"]), ("pytest11", ["test"]), ("can.interface", []),
+                                         ("valve_emulators.valves", [])])
 def test_every_entry_point_imports_with_what_it_declares(group, extras):
     """Each entry point's module in a fresh interpreter; everything it pulls in is declared for it."""
     lit = setup_literals()

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from valve_emulators.models import VALVES, create, model_class
-from valve_emulators.models.ehpv import EHPV, EHPVReduced
 from valve_emulators.params import ParameterError, ParameterFile, config_dir
+from valve_emulators.valves.ehpv.model import EHPV, EHPVReduced
 
 
 def test_every_parameter_has_a_unit_and_a_source():
@@ -26,7 +26,7 @@ def test_every_float_is_written_with_a_decimal_point():
 
 
 def test_both_variants_read_the_same_file_and_have_the_same_signals():
-    assert VALVES["ehpv"] == "valve_emulators.models.ehpv:EHPV"
+    assert VALVES["ehpv"] == "valve_emulators.valves.ehpv.model:EHPV"
     assert model_class("ehpv") is EHPV
     assert model_class("ehpv", "full") is EHPV
     assert model_class("ehpv", "reduced") is EHPVReduced

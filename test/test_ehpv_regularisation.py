@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from valve_emulators.models import create
-from valve_emulators.validation import ehpv as ev
+from valve_emulators.valves.ehpv import validation as ev
 
 CURRENTS = [0.7, 1.0, 1.3]
 

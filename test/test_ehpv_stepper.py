@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from valve_emulators.models import create
-from valve_emulators.models.ehpv import RATED_KV
 from valve_emulators.stepper import FixedRateStepper
 from valve_emulators.stepper.reference import SolveIvpStepper
-from valve_emulators.validation import ehpv as ev
+from valve_emulators.valves.ehpv import validation as ev
+from valve_emulators.valves.ehpv.model import RATED_KV
 
 U_MAX = 1.6
 

@@ -2,7 +2,7 @@
 
 Measured at the node's default rate with the fixed-rate stepper, solenoid
 edges passed as sub-tick events, last of three cycles (see
-valve_emulators/validation/epva.py for the metric definitions).
+valve_emulators/valves/epva/validation.py for the metric definitions).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import pytest
 
 from valve_emulators.models import create
 from valve_emulators.stepper import FixedRateStepper
-from valve_emulators.validation import epva as val
+from valve_emulators.valves.epva import validation as val
 
 
 @pytest.fixture(scope="module")

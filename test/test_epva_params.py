@@ -11,7 +11,7 @@ import pytest
 from valve_emulators.models import VALVES, create, model_class
 from valve_emulators.models.base import ParameterError
 from valve_emulators.params import ParameterFile, config_dir
-from valve_emulators.validation import epva as val
+from valve_emulators.valves.epva import validation as val
 
 
 @pytest.fixture(scope="module")

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from valve_emulators.models import create
-from valve_emulators.models import epva as mod
-from valve_emulators.validation import epva as val
+from valve_emulators.valves.epva import model as mod
+from valve_emulators.valves.epva import validation as val
 
 REGULARISATIONS = (
     "contact_width",        # end stops (seat, stroke, port valves, spools)

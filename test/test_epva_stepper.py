@@ -17,7 +17,7 @@ import pytest
 from valve_emulators.models import create
 from valve_emulators.stepper import FixedRateStepper
 from valve_emulators.stepper.reference import SolveIvpStepper
-from valve_emulators.validation import epva as val
+from valve_emulators.valves.epva import validation as val
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,8 @@ import pytest
 
 from valve_emulators.gap.replay import replay
 from valve_emulators.models import create
-from valve_emulators.models.brake_valve import PSI
-from valve_emulators.validation import brake_valve as thesis
+from valve_emulators.valves.brake_valve import validation as thesis
+from valve_emulators.valves.brake_valve.model import PSI
 
 NEUTRAL = {"piston_stiction": 0.0, "poppet_stiction": 0.0, "seal_leak_depth": 0.0, "exhaust_flow_coefficient": 1.0}
 
@@ -67,7 +67,7 @@ def test_a_finite_reservoir_droops_with_the_delivered_air_and_a_huge_one_is_the_
 
 
 def test_an_effect_that_needs_a_variant_switches_to_it_and_keeps_the_other_parameters():
-    from valve_emulators.gap.effects import SupplyDroop
+    from valve_emulators.valves.brake_valve.gap import SupplyDroop
 
     base = create("brake_valve", overrides={"D4": 0.07})
     aug = SupplyDroop().augment_model(base, {"reservoir_volume": 5.0e-3, "recharge_time": 20.0})

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from valve_emulators.gap import Diagnosis, benchmark, calibration
-from valve_emulators.gap.effects import CATALOGUE, ParameterEffect, catalogue
+from valve_emulators.gap.effects import ParameterEffect, catalogue
 from valve_emulators.models import VALVES, create
 
 #: valve -> declared parameters moved inside their bounds (the truth)
@@ -32,7 +32,7 @@ def test_every_valve_declares_uncertain_parameters_with_bounds_and_a_source(valv
     model = create(valve)
     assert len(model.uncertain) >= 2
     effect_targets = set()
-    for eff in CATALOGUE:
+    for eff in catalogue():
         effect_targets |= set(eff.requires_parameters)
         if isinstance(eff, ParameterEffect):
             effect_targets |= {t for t, _ in eff.targets.values()}

@@ -15,8 +15,8 @@ from valve_emulators.gap import benchmark
 from valve_emulators.gap.effects import catalogue
 from valve_emulators.gap.replay import replay
 from valve_emulators.models import create
-from valve_emulators.models.ehpv import X_YMP, laminar_dp, output_flow
-from valve_emulators.validation import ehpv as paper
+from valve_emulators.valves.ehpv import validation as paper
+from valve_emulators.valves.ehpv.model import X_YMP, laminar_dp, output_flow
 
 MPA = 1.0e6
 
@@ -48,7 +48,7 @@ def test_thicker_oil_halves_the_laminar_conductance_and_leaves_turbulent_flow(mo
     """Transition dP ~ mu^2 at a fixed Reynolds number, so the laminar conductance goes with 1 / mu."""
     thick = model.with_parameters({"oil_viscosity": 2.0 * model.value("oil_viscosity")})
     p0, p1 = model.parameter_vector(), thick.parameter_vector()
-    from valve_emulators.models.ehpv import P_DPT_MAIN, P_DPT_PILOT
+    from valve_emulators.valves.ehpv.model import P_DPT_MAIN, P_DPT_PILOT
 
     assert laminar_dp(p1, P_DPT_PILOT) == pytest.approx(4.0 * laminar_dp(p0, P_DPT_PILOT))
     assert laminar_dp(p0, P_DPT_MAIN) == model.value("laminar_dp_main")

@@ -8,7 +8,7 @@ import pytest
 from valve_emulators.gap import benchmark
 from valve_emulators.gap.effects import InputDelay, catalogue, command_inputs
 from valve_emulators.models import create
-from valve_emulators.validation import epva as paper
+from valve_emulators.valves.epva import validation as paper
 
 
 @pytest.fixture(scope="module")

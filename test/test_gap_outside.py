@@ -2,7 +2,7 @@
 
 Brake valve: a restricted exhaust port (a discharge coefficient of 0.15-0.35 on
 eq. 3.26's exhaust area), which no catalogue effect describes; it slows only
-the release. The other valves' out-of-catalogue truths (``benchmark.OUTSIDE``):
+the release. The other valves' out-of-catalogue truths (each valve's ``gap.OUTSIDE``, ``benchmark.outside_for``):
 the EHPV's reverse main-stage conductance 10-20 % low (only reverse flow), a
 servo valve's torque-motor null bias (the flow curve shifted along the
 current), an EPVA's restricted supply inlet (a slower charge, a lower lift).
@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 from valve_emulators.gap import Diagnosis, benchmark
+from valve_emulators.gap.effects import catalogue
 from valve_emulators.models import create
+from valve_emulators.valves.brake_valve.gap import ExhaustRestriction
 
 pytestmark = pytest.mark.slow  # module fixture and tests run the out-of-catalogue gap cases
 
@@ -22,8 +24,8 @@ pytestmark = pytest.mark.slow  # module fixture and tests run the out-of-catalog
 @pytest.fixture(scope="module")
 def diagnosis():
     model = create("brake_valve")
-    case = benchmark.make_case(model, 0, benchmark.ExhaustRestriction(), np.random.default_rng(31), outside=True)
-    assert "exhaust_restriction" not in [e.id for e in benchmark.CATALOGUE]
+    case = benchmark.make_case(model, 0, ExhaustRestriction(), np.random.default_rng(31), outside=True)
+    assert "exhaust_restriction" not in [e.id for e in catalogue()]
     return Diagnosis(model).fit(case.train, case.heldout)
 
 
@@ -43,8 +45,8 @@ def test_the_localisation_points_at_the_release_regime(diagnosis):
 @pytest.mark.parametrize("valve,seed", [("servo_valve", 32), ("ehpv", 33), ("epva", 34)])
 def test_other_valves_out_of_catalogue_truths_are_honest_and_located(valve, seed):
     model = create(valve)
-    effect = benchmark.OUTSIDE[valve][0]
-    assert effect.id not in [e.id for e in benchmark.CATALOGUE]
+    effect = benchmark.outside_for(valve)[0]
+    assert effect.id not in [e.id for e in catalogue()]
     case = benchmark.make_case(model, 0, effect, np.random.default_rng(seed), outside=True)
     diag = Diagnosis(model).fit(case.train, case.heldout)
     v = diag.verdict_

@@ -99,7 +99,7 @@ def test_the_scorer_needs_both_effects_of_a_two_effect_truth():
     in_pair = benchmark.score_perturbed(single, {"status": "explained", "effect": ["input_lag", "sensor_gain"]})
     assert in_pair["named"] and not in_pair["top1"]
     outside = benchmark.PerturbedTruth("outside", truths.Perturbation(0.1, 5),
-                                       [(benchmark.OUTSIDE["brake_valve"][0], {})], "outside:exhaust_restriction")
+                                       [(benchmark.outside_for("brake_valve")[0], {})], "outside:exhaust_restriction")
     assert benchmark.score_perturbed(outside, {"status": "unexplained", "effect": None})["honest"]
     assert benchmark.score_perturbed(outside, {"status": "explained", "effect": "x", "confidence": "low"})["honest"]
     high = {"status": "explained", "effect": "x", "confidence": "high"}

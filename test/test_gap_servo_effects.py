@@ -16,9 +16,9 @@ import pytest
 from valve_emulators.gap.effects import catalogue
 from valve_emulators.gap.replay import replay
 from valve_emulators.models import create
-from valve_emulators.models.servo_valve import metering_area
 from valve_emulators.physics.orifice import viscous_discharge_factor
-from valve_emulators.validation import servo_valve as paper
+from valve_emulators.valves.servo_valve import validation as paper
+from valve_emulators.valves.servo_valve.model import metering_area
 
 
 @pytest.fixture(scope="module")

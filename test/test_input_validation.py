@@ -88,8 +88,8 @@ def test_rate_inf_1e9_and_other_unusable_rates_exit_2_at_once(tmp_path, capsys, 
 
 def test_validate_for_a_valve_without_a_validation_module_exits_2(capsys, monkeypatch, tmp_path):
     from valve_emulators import models
-    from valve_emulators.models.brake_valve import BrakeValve
     from valve_emulators.params import config_dir
+    from valve_emulators.valves.brake_valve.model import BrakeValve
 
     class UnvalidatedValve(BrakeValve):
         name = "unvalidated_valve"
@@ -100,8 +100,13 @@ def test_validate_for_a_valve_without_a_validation_module_exits_2(capsys, monkey
     real_load = models.load_class
     monkeypatch.setattr(models, "load_class", lambda target: UnvalidatedValve if target == "test:Unvalidated"
                         else real_load(target))
-    monkeypatch.setitem(models.VALVES, "unvalidated_valve", "test:Unvalidated")
-    rc, err = run_cli(capsys, "validate", "unvalidated_valve")
+    from valve_emulators import valves
+
+    valves.register(valves.Valve("unvalidated_valve", "test:Unvalidated", package=__name__))
+    try:
+        rc, err = run_cli(capsys, "validate", "unvalidated_valve")
+    finally:
+        valves.unregister("unvalidated_valve")
     assert rc == 2
     assert "unvalidated_valve has no validation module" in one_error_line(err) and "brake_valve" in err
 
@@ -242,11 +247,11 @@ def test_every_gap_fit_bound_lies_inside_the_plausible_ranges():
     """The gap diagnosis fits effect parameters within their bounds: no corner may be refused mid-fit."""
     import itertools
 
-    from valve_emulators.gap.effects import CATALOGUE
+    from valve_emulators.gap.effects import catalogue
     from valve_emulators.models import VALVES
 
     checked = 0
-    for effect in CATALOGUE:
+    for effect in catalogue():
         if not hasattr(effect, "overrides"):
             continue
         for valve in VALVES:

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from valve_emulators.models import create
-from valve_emulators.models import servo_valve as sv
 from valve_emulators.physics.torque_motor import MU0
-from valve_emulators.validation import servo_valve as v
+from valve_emulators.valves.servo_valve import model as sv
+from valve_emulators.valves.servo_valve import validation as v
 
 BAR = 1e5
 

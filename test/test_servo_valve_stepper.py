@@ -7,7 +7,7 @@ from valve_emulators.models import create
 from valve_emulators.params import ParameterFile, config_dir
 from valve_emulators.stepper import FixedRateStepper
 from valve_emulators.stepper.reference import SolveIvpStepper
-from valve_emulators.validation import servo_valve as v
+from valve_emulators.valves.servo_valve import validation as v
 
 
 @pytest.fixture(scope="module")

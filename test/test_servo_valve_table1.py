@@ -2,14 +2,14 @@
 
 The sweep is the paper's experiment (50 steps, 45 bar pilot, 100 bar supply,
 unloaded) run on the fixed-rate stepper at the node rate; the four numbers
-are extracted with the definitions in ``valve_emulators.validation.servo_valve``.
+are extracted with the definitions in ``valve_emulators.valves.servo_valve.validation``.
 """
 
 import numpy as np
 import pytest
 
 from valve_emulators.models import create
-from valve_emulators.validation import servo_valve as v
+from valve_emulators.valves.servo_valve import validation as v
 
 
 @pytest.fixture(scope="module")

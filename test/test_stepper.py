@@ -11,10 +11,10 @@ from scipy.integrate import solve_ivp
 from valve_emulators.jit import njit
 from valve_emulators.models import create
 from valve_emulators.models.base import Signal, StateVar, ValveModel
-from valve_emulators.models.brake_valve import INCH, PSI
 from valve_emulators.stepper import FAILED, FixedRateStepper
 from valve_emulators.stepper.reference import SolveIvpStepper
-from valve_emulators.validation.brake_valve import sine_input
+from valve_emulators.valves.brake_valve.model import INCH, PSI
+from valve_emulators.valves.brake_valve.validation import sine_input
 
 
 @njit

@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from valve_emulators.demo import SCRIPTS
+from valve_emulators.demo import scripts
 from valve_emulators.models import VALVES, create
 from valve_emulators.stepper import FixedRateStepper
 from valve_emulators.stepper import trbdf2 as t
 from valve_emulators.stepper.sparsity import colour, pack, pattern
+
+SCRIPTS = scripts()  # valve -> its package's demo script
 
 DEMO_VALVES = sorted(v for v in VALVES if v in SCRIPTS)
 

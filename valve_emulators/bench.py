@@ -19,13 +19,14 @@ Timing lives here and never in pass/fail tests: machines are shared.
 
 from __future__ import annotations
 
-import importlib
 import platform
 import time
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
+from . import valves
 from .models import VALVES, create
 from .models.base import ValveModel
 from .stepper import FixedRateStepper
@@ -48,8 +49,16 @@ class BenchRow:
 
 def scenario(model: ValveModel) -> tuple[np.ndarray, np.ndarray]:
     """(time, inputs) of the valve's benchmark scenario (one row per tick)."""
-    module = importlib.import_module(f"valve_emulators.validation.{model.name}")
+    module = _validation(model)
     return module.bench_scenario(model)
+
+
+def _validation(model: ValveModel) -> ModuleType:
+    """The valve's validation module (its paper's experiments: the benchmark scenario lives there)."""
+    module = valves.get(model.name).validation()
+    if module is None:
+        raise ValueError(f"{model.name} has no validation module: no benchmark scenario")
+    return module
 
 
 def _drive(stepper: object, inputs: np.ndarray, k0: int, k1: int, snapshot_at: int | None = None,
@@ -124,8 +133,7 @@ def bench_valve(name: str, *, seconds: float | None = None, window: tuple[float,
     t, u = scenario(model)
     n_all = len(t) if seconds is None else min(len(t), int(round(seconds * rate)))
     if window is None:
-        module = importlib.import_module(f"valve_emulators.validation.{model.name}")
-        window = getattr(module, "BENCH_WINDOW", (0.0, min(2.0, n_all / rate)))
+        window = getattr(_validation(model), "BENCH_WINDOW", (0.0, min(2.0, n_all / rate)))
     k0 = int(round(window[0] * rate))
     k1 = min(n_all, int(round(window[1] * rate)))
     unit = model.outputs[0].unit

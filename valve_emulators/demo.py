@@ -11,14 +11,14 @@ publish. With ``--in-process`` the same script drives
 A live one-line status is printed; at the end a CSV per valve and one PNG
 are written and their paths printed.
 
-A valve joins the demo by adding a :class:`Script` to :data:`SCRIPTS`.
+A valve joins the demo with a :class:`Script` named ``SCRIPT`` in its package's
+``demo`` module (``valve_emulators/valves/<valve>/demo.py``); :func:`scripts` finds them.
 """
 
 from __future__ import annotations
 
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -31,7 +31,6 @@ from typing import Any, TextIO
 import numpy as np
 
 from .models import create
-from .models.brake_valve import INCH, PSI
 from .simulate import COMMAND_PREFIX, signal_units, write_csv
 
 
@@ -66,91 +65,16 @@ class Script:
     plot_window: tuple[float, float] | None = None
 
 
-def _brake_pedal(t: float) -> float:
-    """Apply over 3 s, hold, release over 3 s, dwell, then the thesis' 4 rad/s sine."""
-    full = 0.30 * INCH
-    if t < 1.0:
-        return 0.0
-    if t < 4.0:
-        return full * (t - 1.0) / 3.0
-    if t < 9.0:
-        return full
-    if t < 12.0:
-        return full * (12.0 - t) / 3.0
-    if t < 14.0:
-        return 0.0
-    s = t - 14.0
-    return 0.2 * INCH * min(s, 1.0) + 0.07 * INCH * math.sin(4.0 * s)
+def scripts() -> dict[str, Script]:
+    """valve name -> its demo script, for every registered valve that has one (registry order)."""
+    from .valves import registered
 
-
-def _servo_current(t: float) -> float:
-    """+10 mA step, -10 mA step, then a slow full-range sweep past saturation and a 5 Hz sine."""
-    if t < 1.0:
-        return 0.0
-    if t < 4.0:
-        return 10.0e-3
-    if t < 7.0:
-        return -10.0e-3
-    if t < 17.0:
-        return -30.0e-3 + 60.0e-3 * (t - 7.0) / 10.0
-    return 12.0e-3 * math.sin(2 * math.pi * 5.0 * (t - 17.0))
-
-
-def _ehpv_commands(t: float) -> dict[str, float]:
-    """Forward flow (A at 2.5 MPa) through the section-6 steps, then reverse flow (B at 1.8 MPa)."""
-    atm = 101325.0
-    steps = [(1.0, 0.0), (4.0, 0.994), (7.0, 1.092), (10.0, 0.6), (13.0, 1.5), (15.0, 0.0)]
-    reverse = t >= 15.0
-    s = t - 15.0 if reverse else t
-    current = 0.0
-    for start, level in steps:
-        if s >= start - 1.0:
-            current = level
-    return {"solenoid_current": current,
-            "port_a_pressure": atm + (0.0 if reverse else 2.5e6),
-            "port_b_pressure": atm + (1.8e6 if reverse else 0.0)}
-
-
-def _epva_commands(t: float) -> dict[str, float]:
-    """Table 1 tests 1, 2 (1200 rpm), 3 (3000 rpm), 5 and 6 (5000 rpm) at 30 psig, 6 s each."""
-    from .validation.epva import Experiment
-
-    tests = (1, 2, 3, 5, 6)
-    index = min(max(0, int(t // 6.0)), len(tests) - 1)
-    exp = Experiment.of(tests[index])
-    s = t - 6.0 * index - 0.5
-    if s < 0.0:
-        return {"solenoid_1": 0.0, "solenoid_2": 0.0, "supply_pressure": exp.supply_pressure}
-    on = exp.duty * exp.period
-    phase = s % exp.period
-    return {"solenoid_1": 1.0 if phase < on else 0.0,
-            "solenoid_2": 1.0 if exp.delay <= phase < exp.delay + on else 0.0,
-            "supply_pressure": exp.supply_pressure}
-
-
-SCRIPTS: dict[str, Script] = {
-    "brake_valve": Script(
-        "brake_valve", 30.0, lambda t: {"pedal_travel": _brake_pedal(t)},
-        [Display("pedal_travel", "pedal", "in", INCH), Display("delivery_pressure", "delivery", "psig", PSI, 101325.0)],
-        "pedal apply 0.3 in over 3 s, hold 5 s, release, then 0.2 in + 0.07 in sine at 4 rad/s",
-    ),
-    "servo_valve": Script(
-        "servo_valve", 30.0, lambda t: {"current": _servo_current(t)},
-        [Display("current", "current", "mA", 1e-3), Display("load_flow", "load flow", "L/min", 1.0 / 60000.0)],
-        "+/-10 mA steps, a -30..+30 mA sweep through saturation, then a 12 mA sine at 5 Hz (100 bar, unloaded)",
-    ),
-    "ehpv": Script(
-        "ehpv", 30.0, _ehpv_commands,
-        [Display("solenoid_current", "current", "mA", 1e-3), Display("flow", "flow", "L/min", 1.0 / 60000.0)],
-        "solenoid current steps 0.994 / 1.092 / 0.6 / 1.5 A, forward (A 2.5 MPa) then reverse (B 1.8 MPa)",
-    ),
-    "epva": Script(
-        "epva", 30.0, _epva_commands,
-        [Display("solenoid_1", "solenoid 1", "-"), Display("valve_lift", "lift", "mm", 1e-3)],
-        "Table 1 tests 1, 2, 3, 5, 6 (30 psig; 1200, 3000, 5000 rpm; solenoid delay 3 / 5 ms), 6 s each",
-        command_rate_hz=2000.0, keepalive_s=0.02, plot_window=(5.5, 6.9),
-    ),
-}
+    out = {}
+    for name, valve in registered().items():
+        script = valve.demo_script()
+        if script is not None:
+            out[name] = script
+    return out
 
 
 class _Recorder:
@@ -329,16 +253,6 @@ def _run_in_process(scripts: list[Script], duration: float, tick: float) -> list
     return recs
 
 
-def _node_executable(valve: str) -> list[str]:
-    exe = f"{valve}_node"
-    script = Path(sys.executable).parent / exe
-    if script.exists():
-        return [str(script)]
-    if shutil.which(exe):
-        return [shutil.which(exe)]
-    return [sys.executable, "-m", f"valve_emulators.nodes.{exe}"]
-
-
 def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir: Path) -> list[_Recorder]:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -346,11 +260,12 @@ def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir:
     from sensor_msgs.msg import FluidPressure
 
     from .nodes.messages import message_type, scalar_message
+    from .rig.supervisor import executable
 
     procs = []
     for s in scripts:
         log = (log_dir / f"{s.valve}_node.log").open("w")
-        procs.append((subprocess.Popen(_node_executable(s.valve), stdout=log, stderr=subprocess.STDOUT), log))
+        procs.append((subprocess.Popen(executable(f"{s.valve}_node"), stdout=log, stderr=subprocess.STDOUT), log))
     rclpy.init()
     node = rclpy.create_node("valve_emulators_demo")
     executor = SingleThreadedExecutor()
@@ -597,33 +512,34 @@ def run(valves: list[str], out_dir: Path, *, duration: float | None = None, in_p
     of the recorded commands and raise :class:`CheckFailedError` (after writing
     everything) if any signal's RMS error exceeds that share of its range.
     """
-    unknown = [v for v in valves if v not in SCRIPTS]
+    available = scripts()
+    unknown = [v for v in valves if v not in available]
     if unknown:
-        raise ValueError(f"no demo script for {', '.join(unknown)}; valid: {', '.join(sorted(SCRIPTS))}")
+        raise ValueError(f"no demo script for {', '.join(unknown)}; valid: {', '.join(sorted(available))}")
     if bus is not None and (in_process or via != "can"):
         raise ValueError("--bus chooses the CAN bus: it needs --via can (and no --in-process)")
     if can_log is not None and (in_process or via != "can"):
         raise ValueError("--can-log records the CAN bus: it needs --via can (and no --in-process)")
-    scripts = [SCRIPTS[v] for v in valves]
-    total = duration or max(s.duration for s in scripts)
+    chosen = [available[v] for v in valves]
+    total = duration or max(s.duration for s in chosen)
     if in_process or via != "can":  # over CAN the ECU samples the scripts at its frame cycles
-        tick = min(tick, *(1.0 / s.command_rate_hz for s in scripts))
+        tick = min(tick, *(1.0 / s.command_rate_hz for s in chosen))
     out_dir.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    for s in scripts:
+    for s in chosen:
         print(f"{s.valve}: {s.description}")
     if in_process:
         print("mode: in-process (ValveRuntime, no ROS)")
-        recs = _run_in_process(scripts, total, tick)
+        recs = _run_in_process(chosen, total, tick)
     else:
         how = "commands over CAN from an ECU emulator" if via == "can" else "commands on the ROS topics"
         print(f"mode: {how}, ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, "
               f"discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
         if via == "can":
-            can_run = _run_over_can(scripts, total, tick, out_dir, can_log=can_log, bus=bus)
+            can_run = _run_over_can(chosen, total, tick, out_dir, can_log=can_log, bus=bus)
             recs = can_run.recorders
         else:
-            recs = _run_processes(scripts, total, tick, out_dir)
+            recs = _run_processes(chosen, total, tick, out_dir)
     written = []
     seen: set[str] = set()
     for rec in recs:

@@ -4,7 +4,7 @@ Numba's own ``cache=True`` keys a cached function on its *own* source file
 only: when a helper in another file changes (an orifice law, the stepper), a
 model that inlined it would silently keep running the old machine code. We
 therefore point numba's cache at a directory named after a hash of every
-source file that compiled code is built from (``COMPILED_SOURCES``: models,
+source file that compiled code is built from (``COMPILED_SOURCES``: models, valves,
 physics, stepper) and the Python/numba/numpy versions. Any edit gives a
 fresh cache directory, an unchanged install re-uses its compiled kernels, so a
 node does not re-compile at every start.
@@ -27,9 +27,9 @@ from typing import Any
 _PACKAGE_DIR = Path(__file__).resolve().parent
 
 
-#: the parts of the package that compiled code is made of (the CLI, nodes and
+#: the parts of the package that compiled code is made of (the valves' models among them; the CLI, nodes and
 #: the like are plain Python: editing them must not force a recompile)
-COMPILED_SOURCES = ("jit.py", "models", "physics", "stepper")
+COMPILED_SOURCES = ("jit.py", "models", "physics", "stepper", "valves")
 
 
 def _source_digest() -> str:

@@ -149,10 +149,11 @@ def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
     the valves' scheduling: the machine's own share of late ticks beside theirs.
     ``bus``: the CAN bus instead of the rig file's (:class:`~.rig.session.RigSession`).
     """
-    from .demo import SCRIPTS
+    from .demo import scripts
     from .rig.config import instance_model
     from .rig.session import RigSession
 
+    demo_scripts = scripts()
     session = RigSession(rig, log_dir, bus=bus)
     samples = []
     for inst in rig.valves:
@@ -165,7 +166,7 @@ def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
         session.start()
         ecu = session.open_ecu()
         for s in samples:
-            ecu.set_values(s.namespace, SCRIPTS[s.valve].commands(0.0))
+            ecu.set_values(s.namespace, demo_scripts[s.valve].commands(0.0))
             s.status_cycle_s = session.config.instance(s.namespace).statuses[0].cycle_s
         # the ECU starts once every endpoint's bus is up: node processes (SocketCAN, udp_loopback) take
         # seconds to start, and what an ECU sends before a valve listens is no loss of the rig's
@@ -180,7 +181,7 @@ def run_soak(rig: RigSpec, *, minutes: float = 10.0, sample_s: float = 10.0,
         ecu.start()
         session.wait_live(ecu, 300.0)
         time.sleep(2.0)  # the nodes report once a second: a report from after start-up
-        ecu.drive({s.namespace: (lambda t, f=SCRIPTS[s.valve]: f.commands(t % f.duration)) for s in samples})
+        ecu.drive({s.namespace: (lambda t, f=demo_scripts[s.valve]: f.commands(t % f.duration)) for s in samples})
         flagged = {s.namespace: 0 for s in samples}
 
         def on_status(r: Any) -> None:

@@ -9,7 +9,7 @@ from .common import fail, positive_float
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..demo import SCRIPTS
+    from ..demo import scripts
     from ..rig.session import add_bus_option
 
     p = sub.add_parser("demo", help="run the valve emulators with a scripted driver, live status, CSV and PNG",
@@ -18,7 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "loopback), else all in this process on python-can's virtual bus; printed at the start), drive "
                        "every valve with a scripted command profile from an "
                        "ECU emulator over CAN, print a live status line, and write a CSV per valve and a PNG plot.")
-    p.add_argument("valves", nargs="*", metavar="VALVE", help=f"valves to run (default: {', '.join(SCRIPTS)})")
+    p.add_argument("valves", nargs="*", metavar="VALVE", help=f"valves to run (default: {', '.join(scripts())})")
     p.add_argument("--out", default="valve_emulators_demo", metavar="DIR", help="output directory")
     p.add_argument("--duration", type=positive_float, default=None,
                    help="seconds (default: the scripts' length, ~30 s)")
@@ -42,7 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from .. import demo
 
-    valves = args.valves or list(demo.SCRIPTS)
+    valves = args.valves or list(demo.scripts())
     try:
         files = demo.run(valves, Path(args.out), duration=args.duration, in_process=args.in_process,
                          via=args.via, check_goal=args.check,

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import importlib
-import pkgutil
 
-from .. import validation
+from .. import valves
 from ..params import ParameterError
 from .common import add_model_arguments, fail, model_from_args
 
@@ -31,13 +29,11 @@ def run(args: argparse.Namespace) -> int:
         model = model_from_args(args)
     except (ParameterError, ValueError) as exc:
         return fail(str(exc))
-    try:
-        module = importlib.import_module(f"valve_emulators.validation.{model.name}")
-    except ModuleNotFoundError as exc:
-        if exc.name != f"valve_emulators.validation.{model.name}":
-            raise
-        have = sorted(m.name for m in pkgutil.iter_modules(validation.__path__))
-        return fail(f"{model.name} has no validation module (valve_emulators/validation/{model.name}.py: its paper's "
+    valve = valves.get(model.name)
+    module = valve.validation()
+    if module is None:
+        have = [v.name for v in valves.registered().values() if v.validation() is not None]
+        return fail(f"{model.name} has no validation module ({valve.package}.validation: its paper's "
                     f"published numbers); valves with one: {', '.join(have)}")
     rows = module.report(model)
     print(f"{model.title}: {model.source}\n")

@@ -11,10 +11,11 @@ noise, like an ADC). The diagnosis gets only the noisy traces. Results: a
 confusion table (truth x verdict), top-1 accuracy on effect cases, the median
 held-out reduction of the verdicts, and the false alarms on clean cases.
 
-The excitation of each valve (:data:`EXCITATIONS`) names its command input,
-the working range and the time scale; valves without an entry get a generic
-one from the command signal's declared range. Out-of-catalogue truths
-(:data:`OUTSIDE`) check that an effect the catalogue does not hold gives
+The excitation of each valve (its package's ``gap.EXCITATION``,
+:class:`~valve_emulators.gap.excitation.Excitation`) names its command input,
+the working range and the time scale; valves without one get a generic one
+from the command signal's declared range. Out-of-catalogue truths (its
+package's ``gap.OUTSIDE``, :func:`outside_for`) check that an effect the catalogue does not hold gives
 ``unexplained`` (or a low-confidence nearest family), never a confident
 wrong answer.
 
@@ -40,10 +41,12 @@ import numpy as np
 
 from ..models import VALVES, create
 from ..models.base import ValveModel
+from ..valves import gap_attribute
 from .baseline import STATE_EVERY_S
 from .data import Recording, noise_floor
 from .diagnosis import Diagnosis
-from .effects import CATALOGUE, Effect, EffectContext, EffectParameter, InputDelay, ParameterEffect
+from .effects import Effect, EffectContext, InputDelay, catalogue
+from .excitation import Excitation, generic_excitation, rate_limited
 from .replay import replay
 from .truths import SIGMA, Perturbation, at_node_rate, finer
 from .truths import draw as draw_perturbation
@@ -58,217 +61,24 @@ VISIBLE = 2.0 * NOISE_FRACTION
 DRAWS = 8
 
 
-@dataclass(frozen=True)
-class Excitation:
-    """How to drive a valve in its working range.
-
-    A valve whose experiments drive more than its command (the EHPV's port
-    pressures, the EPVA's two solenoids and supply) has an ``inputs``
-    generator ``(model, kind, rate_hz, rng) -> inputs (n, n_in)`` for
-    ``kind`` = "train" / "heldout"; the others get :func:`command_trace` on
-    ``command``. ``truth`` narrows an effect's benchmark range for this valve
-    (``{effect id: {parameter: (low, high)}}``): a command delay that is
-    realistic for a brake pedal is not for an engine valve's solenoid.
-    """
-
-    command: str
-    low: float  # command at rest
-    working: tuple[float, float]  # the range where the valve modulates
-    duration_s: float  # each of the train and held-out traces
-    hold_s: tuple[float, float]  # step dwell range
-    rate_limit: float | None = None  # command units per second for steps
-    sine_hz: tuple[float, float] = (0.3, 1.5)
-    chirp_hz: tuple[float, float] = (0.2, 3.0)
-    binary: bool = False
-    measured: tuple[str, ...] = ()
-    inputs: Callable[[ValveModel, str, float, np.random.Generator], np.ndarray] | None = None
-    truth: Mapping[str, Mapping[str, tuple[float, float]]] = field(default_factory=dict)
-
-
-def _rig_lag(x: np.ndarray, tau: float, dt: float) -> np.ndarray:
-    a = math.exp(-dt / tau)
-    out = np.empty_like(x)
-    y = x[0]
-    for k, v in enumerate(x):
-        y = a * y + (1.0 - a) * v
-        out[k] = y
-    return out
-
-
-def ehpv_inputs(model: ValveModel, kind: str, rate_hz: float, rng: np.random.Generator) -> np.ndarray:
-    """EHPV rig traces (Opdenbosch et al. sec. 6): forward and reverse flow, current steps/ramps or sines/chirps.
-
-    Four blocks of 2 s, alternately forward (P_A high) and reverse (P_B
-    high), the low port at atmosphere. As in the paper's step rig the
-    supply (forward 2.0-2.5 MPa, reverse 1.5-1.8 MPa while the valve is
-    closed) feeds the valve through a fixed restriction, so the drop falls as
-    the valve opens: ``dP = dP_0 / (1 + (K_v / K_s)^2)``, ``K_s`` sized so that
-    a forward 1.0-1.1 A step ends at 1.1-1.5 MPa and a reverse 1.15-1.5 A one
-    at 0.2-0.4 MPa (the paper's 994/1092 and 1147/1503 mA steps); ``K_v`` is
-    Table 4's gain through Table 3's dominant 28 ms lag (the recorded port
-    pressures are inputs: the valve replayed sees them as measured). Each
-    block starts closed for 0.25 s while the pressures swap (smoothed over
-    0.1 s). Current: training = staircases of steps in 0.6-1.5 A (some
-    back to 0), then a ramp 0.3 -> 1.5 -> 0.3 A; held-out = a sine (0.5-3 Hz)
-    then a chirp (0.3-8 Hz) of 0.25-0.45 A about 0.85-1.1 A; slew 40 A/s.
-    """
-    from ..validation.ehpv import MPA, supply_conductance, table4_gain
-
-    atm = 101325.0
-    block_s = 2.0
-    n_blocks = 4
-    nb = int(round(block_s * rate_hz))
-    n = nb * n_blocks
-    cur = np.zeros(n)
-    pa = np.full(n, atm)
-    pb = np.full(n, atm)
-    dp0 = np.zeros(n)
-    ks = np.ones(n)
-    sig = np.ones(n)
-    first = 1 if rng.uniform() < 0.5 else -1
-    closed = int(0.25 * rate_hz)
-    for b in range(n_blocks):
-        sigma = first if b % 2 == 0 else -first
-        k0, k1 = b * nb, (b + 1) * nb
-        if sigma > 0:
-            d0 = rng.uniform(2.0, 2.5) * MPA
-            ks[k0:k1] = supply_conductance(rng.uniform(1.0, 1.1), d0, rng.uniform(1.1, 1.5) * MPA, 1)
-        else:
-            d0 = rng.uniform(1.5, 1.8) * MPA
-            ks[k0:k1] = supply_conductance(rng.uniform(1.15, 1.5), d0, rng.uniform(0.2, 0.4) * MPA, -1)
-        dp0[k0:k1] = d0
-        sig[k0:k1] = sigma
-        s0, s1 = k0 + closed, k1 - int(0.1 * rate_hz)
-        m = s1 - s0
-        tt = np.arange(m) / rate_hz
-        u = np.zeros(m)
-        if kind == "train":
-            k = 0
-            while k < int(0.65 * m):
-                hold = int(rng.uniform(0.15, 0.35) * rate_hz)
-                u[k:k + hold] = rng.uniform(0.6, 1.5)
-                k += hold
-                if rng.uniform() < 0.3:
-                    off = int(0.1 * rate_hz)
-                    u[k:k + off] = 0.0
-                    k += off
-            r0 = max(k, int(0.65 * m))
-            mid = (r0 + m) // 2
-            u[r0:mid] = np.linspace(0.3, 1.5, mid - r0)
-            u[mid:] = np.linspace(1.5, 0.3, m - mid)
-        else:
-            centre, amp = rng.uniform(0.85, 1.1), rng.uniform(0.25, 0.45)
-            h = m // 2
-            f = rng.uniform(0.5, 3.0)
-            u[:h] = centre + amp * np.minimum(tt[:h] / 0.2, 1.0) * np.sin(2 * np.pi * f * tt[:h])
-            tc = tt[h:] - tt[h]
-            span = max(tc[-1], 1e-9)
-            u[h:] = centre + amp * np.sin(2 * np.pi * (0.3 * tc + (8.0 - 0.3) * tc ** 2 / (2 * span)))
-        cur[s0:s1] = u
-    cur = np.clip(_rate_limited(cur, 40.0, 1.0 / rate_hz), 0.0, 1.6)
-    kv = _rig_lag(np.where(sig > 0, table4_gain(cur, 1), table4_gain(cur, -1)), 1.0 / 36.0, 1.0 / rate_hz)
-    dp = dp0 / (1.0 + (kv / ks) ** 2)
-    high = atm + dp
-    pa = np.where(sig > 0, high, atm)
-    pb = np.where(sig > 0, atm, high)
-    w = int(0.1 * rate_hz)
-    ker = np.ones(w) / w
-    pa = np.convolve(np.concatenate([np.full(w, pa[0]), pa, np.full(w, pa[-1])]), ker, "same")[w:-w]
-    pb = np.convolve(np.concatenate([np.full(w, pb[0]), pb, np.full(w, pb[-1])]), ker, "same")[w:-w]
-    u = np.tile(model.default_inputs(), (n, 1))
-    names = model.input_names()
-    u[:, names.index("solenoid_current")] = cur
-    u[:, names.index("port_a_pressure")] = pa
-    u[:, names.index("port_b_pressure")] = pb
-    return u
-
-
-def epva_inputs(model: ValveModel, kind: str, rate_hz: float, rng: np.random.Generator) -> np.ndarray:
-    """EPVA pulse trains (Ma, Zhu, Schock Table 1): both solenoids, supply 30-40 psig.
-
-    Four tests back to back, each from rest (5 ms lead-in, 20 ms after):
-    training = four Table 1 tests drawn without repetition (period 100/40/24
-    ms, duty 30/25 %, solenoid 2 delayed 3/5 ms, supply 30/40 psig; 2 cycles
-    at 1200 rpm, 4 above); held-out = four pulse trains with period, duty,
-    delay and supply drawn uniformly inside Table 1's ranges (24-100 ms,
-    25-30 %, 3-5 ms, 30-40 psig): the same valve, excitations it was not
-    fitted on. About 0.6 s each at 2 kHz. Edges on the tick grid (held).
-    """
-    from ..validation import epva as ev
-
-    tests = []
-    if kind == "train":
-        for number in rng.permutation(sorted(ev.TABLE1))[:4]:
-            ex = ev.Experiment.of(int(number))
-            tests.append((ex, 2 if ex.period > 0.05 else 4))
-    else:
-        for _ in range(4):
-            ex = ev.Experiment(0, ev.P_ATM + rng.uniform(30.0, 40.0) * ev.PSI, rng.uniform(0.024, 0.1),
-                               rng.uniform(0.25, 0.30), rng.uniform(3.0e-3, 5.0e-3))
-            tests.append((ex, 2 if ex.period > 0.05 else 4))
-    times: list[float] = []
-    rows: list[np.ndarray] = []
-    t0 = 0.0
-    for ex, cycles in tests:
-        et, eu = ev.solenoid_events(ex, cycles, t0=t0 + ev.LEAD_IN)
-        times.append(t0)
-        rows.append(np.array([0.0, 0.0, ex.supply_pressure]))
-        times.extend(et.tolist())
-        rows.extend(list(eu))
-        t0 += ev.LEAD_IN + cycles * ex.period + 0.02
-    t = np.arange(int(round(t0 * rate_hz))) / rate_hz
-    idx = np.maximum(np.searchsorted(np.array(times), t + 1e-12, side="right") - 1, 0)
-    grid = np.array(rows)[idx]
-    u = np.tile(model.default_inputs(), (len(t), 1))
-    for j, name in enumerate(("solenoid_1", "solenoid_2", "supply_pressure")):
-        u[:, model.input_names().index(name)] = grid[:, j]
-    return u
-
-
-EXCITATIONS: dict[str, Excitation] = {
-    # pressure rises from 3.4 mm travel (5 psig) to 7.1 mm (119 psig), sec. 4.1 curve
-    "brake_valve": Excitation("pedal_travel", 0.0, (3.3e-3, 7.1e-3), 12.0, (0.6, 1.5), rate_limit=0.08,
-                              measured=("delivery_pressure",)),
-    # +-20 mA spans dead zone, linear zone and saturation (Table 1)
-    "servo_valve": Excitation("current", 0.0, (-0.03, 0.03), 1.6, (0.04, 0.12), rate_limit=2.0,
-                              sine_hz=(3.0, 15.0), chirp_hz=(2.0, 40.0), measured=("load_flow",)),
-    # the output flow measured (sec. 6: an orifice-type flowmeter); the port pressures are recorded
-    # inputs. The pilot (control chamber) pressure, also recorded in sec. 6, is not scored: the
-    # model's P_p at pilot lift-off moves by ~0.5 % of its range with the stepper's sub-step
-    # sequence (P_p atol 10 kPa), five times the benchmark's noise. A current amplifier and a
-    # flowmeter are faster than a pedal robot
-    "ehpv": Excitation("solenoid_current", 0.0, (0.3, 1.5), 8.0, (0.15, 0.35), rate_limit=40.0,
-                       sine_hz=(0.5, 3.0), chirp_hz=(0.3, 8.0), measured=("flow",),
-                       inputs=ehpv_inputs,
-                       truth={"input_delay": {"delay": (0.005, 0.03)}, "input_lag": {"tau": (0.005, 0.04)}}),
-    # lift measured (Figs. 8-13); an engine controller's command latency and driver slew are sub-ms,
-    # a lift sensor (LVDT / laser) has a bandwidth of a few kHz
-    "epva": Excitation("solenoid_1", 0.0, (0.0, 1.0), 0.6, (0.01, 0.04), binary=True, measured=("valve_lift",),
-                       inputs=epva_inputs,
-                       truth={"input_delay": {"delay": (5.0e-4, 3.0e-3)}, "input_lag": {"tau": (2.0e-4, 1.5e-3)},
-                              "sensor_lag": {"tau": (1.0e-4, 1.0e-3)}}),
-}
+#: excitations that win over the valves' own (``tools/gap_speed.py`` lengthens one); empty as shipped
+EXCITATIONS: dict[str, Excitation] = {}
 
 
 def excitation_for(model: ValveModel) -> Excitation:
+    """How the benchmark drives ``model``'s valve.
+
+    :data:`EXCITATIONS`, else its package's ``gap.EXCITATION``, else :func:`.excitation.generic_excitation`.
+    """
     if model.name in EXCITATIONS:
         return EXCITATIONS[model.name]
-    sig = model.inputs[0]
-    lo = sig.minimum if math.isfinite(sig.minimum) else sig.default - 1.0
-    hi = sig.maximum if math.isfinite(sig.maximum) else sig.default + 1.0
-    return Excitation(sig.name, sig.default, (lo + 0.1 * (hi - lo), lo + 0.9 * (hi - lo)), 4.0, (0.2, 0.6))
+    own = gap_attribute(model.name, "EXCITATION", None)
+    return own if own is not None else generic_excitation(model)
 
 
-def _rate_limited(target: np.ndarray, rate_limit: float | None, dt: float) -> np.ndarray:
-    if rate_limit is None:
-        return target
-    out = np.empty_like(target)
-    y = target[0]
-    step = rate_limit * dt
-    for k, x in enumerate(target):
-        y = y + min(max(x - y, -step), step)
-        out[k] = y
-    return out
+def outside_for(valve: str) -> tuple[Effect, ...]:
+    """The valve's truths outside the catalogue (its package's ``gap.OUTSIDE``; none if it declares none)."""
+    return tuple(gap_attribute(valve, "OUTSIDE", ()))
 
 
 def command_trace(ex: Excitation, kind: str, rate_hz: float, rng: np.random.Generator) -> np.ndarray:
@@ -313,7 +123,7 @@ def command_trace(ex: Excitation, kind: str, rate_hz: float, rng: np.random.Gene
         u[r0:m] = np.linspace(ex.low, hi, m - r0)
         u[m:r1] = np.linspace(hi, ex.low, r1 - m)
         u[r1:] = ex.low
-        return _rate_limited(u, ex.rate_limit, 1.0 / rate_hz)
+        return rate_limited(u, ex.rate_limit, 1.0 / rate_hz)
     # held-out: a sine then a chirp around the middle of the working range
     mid, amp = 0.5 * (lo + hi), 0.5 * (hi - lo) * rng.uniform(0.6, 1.0)
     s1 = int(0.45 * n)
@@ -328,7 +138,7 @@ def command_trace(ex: Excitation, kind: str, rate_hz: float, rng: np.random.Gene
     phase = 2 * np.pi * (c0 * tc + (c1 - c0) * tc ** 2 / (2 * span))
     u[s1:e1] = mid + amp * np.sin(phase)
     u[e1:] = ex.low
-    return _rate_limited(u, (ex.rate_limit or 0.0) * 4 or None, 1.0 / rate_hz)
+    return rate_limited(u, (ex.rate_limit or 0.0) * 4 or None, 1.0 / rate_hz)
 
 
 def excitation_inputs(model: ValveModel, kind: str, rng: np.random.Generator) -> np.ndarray:
@@ -464,100 +274,6 @@ def make_case(model: ValveModel, index: int, truth_effect: Effect | None, rng: n
 
 
 # ---------------------------------------------------------------------------
-# effects outside the catalogue (the honesty check)
-# ---------------------------------------------------------------------------
-class ExhaustRestriction(ParameterEffect):
-    """A restricted exhaust port (muffler, dirt): an exhaust discharge coefficient below 1.
-
-    Deliberately *not* in the catalogue: the benchmark's out-of-catalogue
-    truth for the brake valve. It slows only the release, so the diagnosis
-    should locate the gap in the ``release`` regime and attribute nothing.
-    """
-
-    id = "exhaust_restriction"
-    title = "restricted exhaust port (not in the catalogue)"
-    family = "flow"
-    source = "benchmark (eq. 3.26 has no discharge coefficient)"
-    parameters = (EffectParameter("coefficient", "-", "exhaust discharge coefficient", 0.05, 1.0,
-                                  truth=(0.15, 0.35), neutral=1.0),)
-    targets = {"coefficient": ("exhaust_flow_coefficient", "set")}
-    #: where the localisation should put the gap
-    regimes = ("release",)
-
-
-class ReverseConductanceError(ParameterEffect):
-    """EHPV: the reverse main-stage conductance K_vAB(y, sigma = -1) of Fig. 6 low by 10-20 %.
-
-    Not in the catalogue: the benchmark's out-of-catalogue truth for the
-    EHPV (the paper's Fig. 6 curves are "extrapolation of measured steady
-    state data"). It acts only in reverse flow, which no catalogue effect
-    singles out.
-    """
-
-    id = "reverse_conductance_error"
-    title = "reverse main-stage conductance error (not in the catalogue)"
-    family = "flow"
-    source = "benchmark (Opdenbosch et al. Fig. 6, reverse K_vAB)"
-    parameters = (EffectParameter("factor", "-", "true / modelled reverse K_vAB", 0.5, 1.2,
-                                  truth=(0.8, 0.9), neutral=1.0),)
-    targets = {"factor": ("kvab_reverse", "scale")}
-    regimes = ("reverse_opening", "reverse_steady", "reverse_closing")
-
-
-class NullBias(Effect):
-    """Servo valve: a torque-motor null bias, the coil current that centres the spool is not 0.
-
-    Not in the catalogue: the benchmark's out-of-catalogue truth for the servo
-    valve (magnet or flexure asymmetry; datasheets give +-2-3 % of rated
-    current). The flow curve shifts along the current axis: the dead zone is
-    no longer centred, the linear zone and saturation shift by as much.
-    """
-
-    id = "null_bias"
-    title = "torque-motor null bias (not in the catalogue)"
-    family = "magnetic"
-    source = "benchmark (Sadooghi et al. eq. 20 is symmetric)"
-    parameters = (EffectParameter("bias", "A", "current offset that centres the spool", -3.0e-3, 3.0e-3,
-                                  truth=(5.0e-4, 1.5e-3), signed=True),)
-    requires_inputs = ("current",)
-    regimes = ("dead_zone", "linear")
-
-    def transform_inputs(self, values: Mapping[str, float], inputs: np.ndarray, ctx: EffectContext) -> np.ndarray:
-        j = ctx.model.input_names().index("current")
-        out = inputs.copy()
-        out[:, j] = inputs[:, j] - float(values["bias"])
-        return out
-
-
-class InletRestriction(ParameterEffect):
-    """EPVA: a restricted supply path (clogged filter, long line): inlet C_d 40-60 % of the model's.
-
-    Not in the catalogue: the benchmark's out-of-catalogue truth for the
-    EPVA. It slows the charge only.
-    """
-
-    id = "inlet_restriction"
-    title = "restricted supply inlet (not in the catalogue)"
-    family = "flow"
-    source = "benchmark (Ma, Zhu, Schock eq. 18 C_din)"
-    parameters = (EffectParameter("factor", "-", "true / modelled inlet discharge coefficient", 0.2, 1.0,
-                                  truth=(0.4, 0.6), neutral=1.0),)
-    targets = {"factor": ("cd_inlet", "scale")}
-    #: a slower charge gives a lower, later lift: the residual is in the charge and in the
-    #: dwell and discharge that follow it (not in the seating)
-    regimes = ("charging", "dwell", "discharge")
-
-
-#: per valve, effects outside the catalogue used as truths by ``--outside``
-OUTSIDE: dict[str, tuple[Effect, ...]] = {
-    "brake_valve": (ExhaustRestriction(),),
-    "ehpv": (ReverseConductanceError(),),
-    "servo_valve": (NullBias(),),
-    "epva": (InletRestriction(),),
-}
-
-
-# ---------------------------------------------------------------------------
 # running it
 # ---------------------------------------------------------------------------
 @dataclass
@@ -599,7 +315,7 @@ def run_case(case: Case, *, n_jobs: int = 2, fit_budget_s: float = 8.0) -> CaseR
 
 
 def effects_for(model: ValveModel) -> list[Effect]:
-    return [e for e in CATALOGUE if e.applies_to(model) is None]
+    return [e for e in catalogue() if e.applies_to(model) is None]
 
 
 def cases(valve: str, n: int, seed: int, *, clean_every: int = 6) -> list[Case]:
@@ -684,10 +400,11 @@ def run(valves: Sequence[str] | None = None, n_cases: int = 12, seed: int = 0, *
     results = []
     for valve in valves or sorted(VALVES):
         batch = cases(valve, n_cases, seed)
-        if outside and valve in OUTSIDE:
+        truths = outside_for(valve)
+        if outside and truths:
             model = create(valve)
             for i in range(outside):
-                eff = OUTSIDE[valve][i % len(OUTSIDE[valve])]
+                eff = truths[i % len(truths)]
                 batch.append(make_case(model, 1000 + i, eff, np.random.default_rng([seed, 1000 + i]), outside=True))
         for case in batch:
             r = run_case(case, n_jobs=n_jobs)
@@ -905,7 +622,7 @@ def perturbed_cases(valve: str, n: int, seed: int, *, sigma: tuple[float, float]
     """
     model = create(valve)
     effs = effects_for(model)
-    outside = OUTSIDE.get(valve, ())
+    outside = outside_for(valve)
     order_rng = np.random.default_rng([seed, 7919])
     order = list(order_rng.permutation(len(effs)))
     out = []

@@ -63,7 +63,7 @@ import numpy as np
 
 from ..models.base import UncertainParameter, ValveModel
 from .baseline import GapSummary, Problem, effective_samples
-from .effects import CATALOGUE, Effect, EffectParameter, ParameterEffect
+from .effects import Effect, EffectParameter, ParameterEffect, catalogue
 from .fitting import Candidate, Evaluator, Fit, fit_candidate, neutral_z
 
 #: least held-out excess-gap reduction for a calibration to be used
@@ -171,7 +171,7 @@ class CalibrationResult:
 def effect_targets() -> set[str]:
     """Every model parameter a catalogue effect sets, scales or needs (calibration must not take its place)."""
     out: set[str] = set()
-    for eff in CATALOGUE:
+    for eff in catalogue():
         out |= set(eff.requires_parameters)
         if isinstance(eff, ParameterEffect):
             out |= {t for t, _ in eff.targets.values()}
@@ -245,7 +245,7 @@ def effect_columns(problem: Problem, ev: Evaluator, r0: np.ndarray,
     cols: dict[str, np.ndarray] = {}
     skipped: dict[str, str] = {}
     windowed = any(w.run_start > 0 for w in ev.windows)
-    for eff in (CATALOGUE if effects is None else effects):
+    for eff in (catalogue() if effects is None else effects):
         if eff.applies_to(pb.model):
             continue
         for bound in eff.for_signals(pb.signals):
@@ -300,7 +300,7 @@ def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIR
     Costs one replay of at most ``budget_s`` seconds of fit windows per pool parameter (plus one),
     ``n_jobs`` at a time, and one per applicable catalogue effect (:func:`effect_columns`; none
     with ``mimic_cosine=None``, which switches the mimicry test off). ``effects``: the catalogue
-    effects a chosen set must not mimic (default the whole :data:`CATALOGUE`); ``exempt``: the
+    effects a chosen set must not mimic (default the whole :func:`~.effects.catalogue`); ``exempt``: the
     parameters the mimicry test does not apply to (default the model's declared ``uncertain``
     ones). Returns
     ``(parameters, selection)``; ``parameters`` is empty when no parameter is identifiable, worth

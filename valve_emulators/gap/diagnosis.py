@@ -30,7 +30,7 @@ from ..stepper import kernels_for
 from .baseline import GapSummary, Problem, effective_samples, localise
 from .calibration import CalibrationResult, calibrate
 from .data import Block, Recording, split, whole
-from .effects import CATALOGUE, Effect
+from .effects import Effect, catalogue
 from .fitting import Candidate, Evaluator, Fit, Progress, fit_all
 from .history import KINDS, REST, HistoryChoice, choose
 from .verdict import PAIR_TRIGGER, Verdict, decide, rank, reduction, score, significant
@@ -48,7 +48,7 @@ class Diagnosis:
     model:
         The valve model as shipped (or with ``--params``): the baseline.
     effects:
-        Candidate effects (default: the whole :data:`~valve_emulators.gap.effects.CATALOGUE`;
+        Candidate effects (default: the whole :func:`~valve_emulators.gap.effects.catalogue`;
         the ones that do not apply to ``model`` are listed in ``skipped_``).
     n_jobs:
         Candidates fitted in parallel (threads; the stepper releases the GIL).
@@ -85,7 +85,7 @@ class Diagnosis:
         if history != "auto" and history not in KINDS:
             raise ValueError(f"unknown history {history!r}; one of auto, {', '.join(KINDS)}")
         self.model = model
-        self.effects = list(CATALOGUE if effects is None else effects)
+        self.effects = list(catalogue() if effects is None else effects)
         self.n_jobs = n_jobs
         self.fit_budget_s = fit_budget_s
         self.pairs = pairs

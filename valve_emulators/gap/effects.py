@@ -15,8 +15,9 @@ as a parametrised augmentation of the model. It knows
   (:meth:`Effect.transform_outputs`).
 
 Effects that only transform outputs need no new simulation while they are
-fitted; the fitting engine uses that. Adding an effect is one subclass (and
-one line in :data:`CATALOGUE` if it should be a default candidate); nothing
+fitted; the fitting engine uses that. Adding an effect is one subclass (and,
+if it should be a default candidate, one entry in :data:`GENERIC` or in its
+valve's ``gap.EFFECTS``, ``valve_emulators/valves/<valve>/gap.py``); nothing
 else changes::
 
     class ExhaustRestriction(ParameterEffect):
@@ -340,21 +341,6 @@ def _first_order_linear(x: np.ndarray, a: float, b0: float, b1: float) -> np.nda
     return out
 
 
-@njit
-def _play(u: np.ndarray, half_width: float, y0: float) -> np.ndarray:  # pragma: no cover - compiled
-    """Play (backlash) operator of half-width ``half_width`` (a hysteron)."""
-    n = u.shape[0]
-    out = np.empty(n)
-    y = y0
-    for k in range(n):
-        if u[k] > y + half_width:
-            y = u[k] - half_width
-        elif u[k] < y - half_width:
-            y = u[k] + half_width
-        out[k] = y
-    return out
-
-
 def first_order_lag_outputs(x: np.ndarray, tau: float, dt: float) -> np.ndarray:
     """Exact first-order lag ``tau`` of ``x`` (linear between ticks), started at rest."""
     if tau <= 0.0:
@@ -669,81 +655,6 @@ class ParameterEffect(Effect):
         return with_model_parameters(model, self.overrides(model, values))
 
 
-class StickSlipFriction(ParameterEffect):
-    """Static friction of the o-rings above the Coulomb level (stick-slip).
-
-    Brubaker sec. 4.1: "In a real valve static friction holds the balance
-    piston in place as the direction of motion is changed from apply to
-    release. Once the critical force is overcome the balance piston moves up
-    and the exhaust orifice is opened a relatively large amount"; sec. 5.2:
-    "The simple sliding friction model can be improved to include stick/slip".
-    The breakaway force of the balance piston and the share of it that
-    remains while it slides (:func:`valve_emulators.physics.friction.karnopp_stiction`).
-    """
-
-    id = "stick_slip_friction"
-    title = "o-ring stick-slip (static friction above Coulomb)"
-    family = "friction"
-    source = "Brubaker 2015 sec. 4.1, 5.2"
-    parameters = (
-        EffectParameter("stiction", "N", "balance-piston breakaway force (1 psi of delivery pressure ~ 28 N)",
-                        2.0, 500.0, log=True, truth=(20.0, 100.0)),
-        EffectParameter("coulomb_ratio", "-", "sliding (Coulomb) level as a share of the breakaway force",
-                        0.0, 1.0, truth=(0.2, 0.8), neutral=0.5),
-    )
-    targets = {"stiction": ("piston_stiction", "set"), "coulomb_ratio": ("stiction_coulomb_ratio", "set")}
-    #: where a stuck piston stops depends on the exact trajectory: the
-    #: objective is rough at the percent level, so a grid and a pattern search
-    smooth = False
-
-
-class SealLeakage(ParameterEffect):
-    """Air passing a rubber seal before its seat lifts.
-
-    Brubaker sec. 2.1 item 1: "It is known that in practice fluid will begin
-    to flow while the rubber sealing material is still in contact with the
-    seat ... particularly noticeable as a hysteresis in the model which is
-    higher than the physical sample"; sec. 4.1 (the exhaust seat). Both seats
-    pass air while their rubber is pressed by less than the leak depth
-    (:func:`valve_emulators.physics.orifice.leaky_seat_opening`).
-    """
-
-    id = "seal_leakage"
-    title = "seal leakage before the seat lifts"
-    family = "leakage"
-    source = "Brubaker 2015 sec. 2.1 item 1, 4.1"
-    parameters = (EffectParameter("leak_depth", "m", "seal compression below which a seat passes air",
-                                  2.0e-6, 3.0e-4, log=True, truth=(2.0e-5, 1.0e-4)),)
-    targets = {"leak_depth": ("seal_leak_depth", "set")}
-
-
-class SupplyDroop(ParameterEffect):
-    """A finite supply reservoir: the supply pressure droops with the delivered air.
-
-    Brubaker sec. 2.1 item 2: "the input compressed gas source remains at a
-    constant and known pressure and is not depleted or consumed by the action
-    of the valve"; sec. 5.2: "The constant input pressure can be replaced with
-    a model for an actual reservoir". Reservoir volume and recharge time
-    constant (the brake valve's ``finite_reservoir`` variant). The reservoir
-    remembers every application for the recharge time, so it is fitted from
-    the trace start, never on warmed-up windows.
-    """
-
-    id = "supply_droop"
-    title = "finite supply reservoir (supply pressure droops)"
-    family = "supply"
-    source = "Brubaker 2015 sec. 2.1 item 2, 5.2"
-    parameters = (
-        EffectParameter("reservoir_volume", "m^3", "volume of the reservoir feeding the valve", 5.0e-4, 0.1,
-                        log=True, truth=(1.5e-3, 8.0e-3)),
-        EffectParameter("recharge_time", "s", "time constant of the reservoir's recharge from the supply",
-                        0.5, 300.0, log=True, truth=(3.0, 30.0)),
-    )
-    targets = {"reservoir_volume": ("reservoir_volume", "set"),
-               "recharge_time": ("reservoir_recharge_time", "set")}
-    memory_s = math.inf
-
-
 # ---------------------------------------------------------------------------
 # EHPV (Opdenbosch et al.): active when the ehpv model declares the names
 # ---------------------------------------------------------------------------
@@ -789,160 +700,55 @@ class OilTemperature(ParameterEffect):
         return out
 
 
-class PilotFriction(ParameterEffect):
-    """Coulomb friction on the EHPV's pilot (armature) stage, neglected in the paper's pilot model.
-
-    The EHPV's ``pilot_friction`` (0 as shipped): breakaway = sliding force on
-    the armature-pilot of eq. 7 (Karnopp stick band,
-    :func:`valve_emulators.physics.friction.karnopp_stiction`). A stuck
-    pilot holds the main stage: a current-to-flow hysteresis of about
-    ``2 F / (k_p + k_b)`` of pilot travel (0.1 mm per 2 N).
-    """
-
-    id = "pilot_friction"
-    title = "pilot stage friction"
-    family = "friction"
-    source = "Opdenbosch et al. (seed 000), Table 1: 'the friction in the pilot stage is negligible'"
-    parameters = (EffectParameter("force", "N", "Coulomb friction force on the pilot", 0.05, 20.0, log=True,
-                                  truth=(0.5, 5.0)),)
-    targets = {"force": ("pilot_friction", "set")}
-
-
-class FlowForce(ParameterEffect):
-    """Flow (Bernoulli jet) force on the poppets off the model's tables by a factor."""
-
-    id = "flow_force"
-    title = "flow-force gain error"
-    family = "flow"
-    source = "Opdenbosch et al. (seed 000): flow forces f_flow from the Fig. 7 characterisation"
-    parameters = (EffectParameter("factor", "-", "true flow force / modelled flow force", 0.2, 3.0, log=True,
-                                  truth=(0.4, 2.0), neutral=1.0),)
-    requires_parameters = ("flow_force_main",)
-    optional_targets = {"factor": (("flow_force_main", "scale"), ("flow_force_pilot", "scale"))}
-
-
 # ---------------------------------------------------------------------------
 # servo valve (Sadooghi et al.)
 # ---------------------------------------------------------------------------
-class MagneticHysteresis(Effect):
-    """Torque-motor magnetic hysteresis as a play operator on the coil current.
-
-    The armature's torque follows the current with a hysteresis of
-    ``2 half_width`` (a single hysteron, the simplest Preisach model); the
-    paper's torque motor (eq. 20) is hysteresis-free.
-    """
-
-    id = "magnetic_hysteresis"
-    title = "torque-motor magnetic hysteresis"
-    family = "magnetic"
-    source = "Sadooghi et al. (seed 001): torque motor eqs. 1-20 without hysteresis"
-    parameters = (EffectParameter("half_width", "A", "half-width of the current hysteresis loop", 1.0e-5, 5.0e-3,
-                                  log=True, truth=(2.0e-4, 1.5e-3)),)
-    requires_inputs = ("current",)
-
-    def transform_inputs(self, values: Mapping[str, float], inputs: np.ndarray, ctx: EffectContext) -> np.ndarray:
-        j = ctx.model.input_names().index("current")
-        out = inputs.copy()
-        col = np.ascontiguousarray(inputs[:, j])
-        out[:, j] = _play(col, float(values["half_width"]), col[0])
-        return out
-
-
-class LapError(ParameterEffect):
-    """Spool lap different from the drawing (over-/underlap from manufacture or wear)."""
-
-    id = "lap_error"
-    title = "spool lap error"
-    family = "geometry"
-    source = "Sadooghi et al. (seed 001) eq. 30: the lap as designed"
-    parameters = (EffectParameter("delta_lap", "m", "lap minus the model's (+ = more overlap)", -2.0e-5, 2.0e-5,
-                                  truth=(2.0e-6, 6.0e-6), signed=True),)
-    targets = {"delta_lap": ("lap", "add")}
-
-
-class LineLosses(ParameterEffect):
-    """Pressure loss in the lines between the valve's ports and the load.
-
-    The servo valve's ``line_loss_coefficient`` (0 as shipped): ``dp = k Q_L
-    |Q_L|`` in each service line, taken off the metering edges' drops. At the
-    rated 5 L/min, k = 1e13 Pa s^2/m^6 is a 0.7 bar loss per line (1.5 m of
-    6 mm hose and fittings); the flow loss grows with the opening (largest in
-    saturation), unlike a sensor's span error.
-    """
-
-    id = "line_losses"
-    title = "port line pressure losses"
-    family = "flow"
-    source = "Sadooghi et al. (seed 001): 'pressure drop due to these elements as well as the friction in pipes'"
-    parameters = (EffectParameter("coefficient", "Pa s^2/m^6", "line loss dp = k Q |Q| per service line",
-                                  1.0e11, 3.0e14, log=True, truth=(1.0e13, 8.0e13)),)
-    targets = {"coefficient": ("line_loss_coefficient", "set")}
 
 
 # ---------------------------------------------------------------------------
 # EPVA (electro-pneumatic valve actuator)
 # ---------------------------------------------------------------------------
-class SolenoidDelay(ParameterEffect):
-    """Slower solenoid build-up than the RL model (eddy currents, higher inductance)."""
-
-    id = "solenoid_delay"
-    title = "solenoid current build-up delay"
-    family = "actuation"
-    source = "Ma, Zhu, Schock 2010 (seed 002) eq. 52: the solenoid as an RL circuit"
-    parameters = (EffectParameter("inductance_factor", "-", "true / modelled coil inductance", 0.5, 5.0, log=True,
-                                  truth=(1.5, 3.0), neutral=1.0),)
-    targets = {"inductance_factor": ("coil_inductance", "scale")}
 
 
-class HeatLoss(ParameterEffect):
-    """Heat lost from the actuator cylinder's air while it does work.
-
-    The paper's eq. 18 multiplies the expansion work by a heat-loss factor
-    ``alpha_p`` "between 0 and 1" and gives no value; the model chose one.
-    This effect fits the real one (1 = adiabatic, smaller = more heat lost).
-    """
-
-    id = "heat_loss"
-    title = "cylinder heat loss (eq. 18 factor)"
-    family = "thermal"
-    source = "Ma, Zhu, Schock 2010 (seed 002) eq. 18: heat-loss factor between 0 and 1, value not given"
-    parameters = (EffectParameter("heat_loss_factor", "-", "eq. 18 alpha_p of the real cylinder", 0.2, 1.0,
-                                  truth=(0.5, 0.8), neutral=0.9),)
-    targets = {"heat_loss_factor": ("alpha_p", "set")}
-
-
-class LatchCompliance(ParameterEffect):
-    """Air entrained in the latch oil: a softer hydraulic latch.
-
-    The latch oil's stiffness is eq. 27's exponent ``c`` (bulk modulus
-    ``c P``); entrained air lowers it by a factor.
-    """
-
-    id = "latch_compliance"
-    title = "latch compliance (air in the oil)"
-    family = "compliance"
-    source = "Ma, Zhu, Schock 2010 (seed 002) eq. 27: latch oil P V^c = const, c 'large enough'"
-    parameters = (EffectParameter("stiffness_factor", "-", "effective / modelled oil stiffness (eq. 27 c)", 0.02, 1.0,
-                                  log=True, truth=(0.05, 0.5), neutral=1.0),)
-    targets = {"stiffness_factor": ("oil_exponent", "scale")}
-
-
-#: the default candidates, in the order the report lists them
-CATALOGUE: tuple[Effect, ...] = (
+#: the candidates for every valve, in the order the report lists them: the generic ones (delays,
+#: lags, sensors), then physics shared by several valves through their parameter names; each
+#: valve's own follow (its package's ``gap.EFFECTS``, :func:`catalogue`)
+GENERIC: tuple[Effect, ...] = (
     InputDelay(), InputLag(),
     SensorLag(), SensorQuantization(), SensorOffset(), SensorGain(),
-    StickSlipFriction(), SealLeakage(), SupplyDroop(),
-    OilTemperature(), PilotFriction(), FlowForce(),
-    MagneticHysteresis(), LapError(), LineLosses(),
-    SolenoidDelay(), HeatLoss(), LatchCompliance(),
+    OilTemperature(),
 )
+
+_built: tuple[object, tuple[Effect, ...]] | None = None
+
+
+def _catalogue() -> tuple[Effect, ...]:
+    """:data:`GENERIC`, then every registered valve's ``gap.EFFECTS`` (registry order; an id once)."""
+    global _built
+    from ..valves import registered
+
+    valves = registered()
+    if _built is None or _built[0] is not valves:
+        out = {e.id: e for e in GENERIC}
+        for valve in valves.values():
+            for effect in valve.gap_attribute("EFFECTS", ()):
+                out.setdefault(effect.id, effect)
+        _built = (valves, tuple(out.values()))
+    return _built[1]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "CATALOGUE":  # the whole catalogue (built on first use: the valves' packages hold their effects)
+        return _catalogue()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def catalogue(ids: Sequence[str] | None = None) -> list[Effect]:
     """Catalogue effects by id (all by default); ValueError naming the valid ids."""
+    every = _catalogue()
     if ids is None:
-        return list(CATALOGUE)
-    by_id = {e.id: e for e in CATALOGUE}
+        return list(every)
+    by_id = {e.id: e for e in every}
     unknown = [i for i in ids if i not in by_id]
     if unknown:
         raise ValueError(f"unknown effect(s) {', '.join(unknown)}; valid: {', '.join(by_id)}")

@@ -14,7 +14,7 @@ ways at once. A :class:`Perturbation` makes a truth that differs the same way:
   the parameter's plausible range, :class:`~valve_emulators.params.Parameter`);
   a table's values move by one factor (its shape is the measurement), a
   table's axis (gap, current, position) does not move;
-* the package's regularisation constants (:data:`REGULARISATION`: friction
+* the package's regularisation constants (each valve's ``gap.REGULARISATION``: friction
   sharpness, laminar blends, contact widths and stiffnesses, the model's
   ``literal`` overrides) are drawn log-uniformly in their range: they are
   numerical choices of this package, not properties of the valve;
@@ -38,6 +38,7 @@ import numpy as np
 
 from ..models.base import ValveModel
 from ..params import ParameterError
+from ..valves import gap_attribute
 
 #: range of the per-case log-normal sigma of the physical parameters (issue 12: 5-15 %)
 SIGMA = (0.05, 0.15)
@@ -48,49 +49,6 @@ SUBSTEPS = (5, 10)
 #: draws of a parameter set before giving up (the model's validate refuses it)
 MAX_DRAWS = 20
 
-#: regularisation constants per valve: ``{name: (low factor, high factor)}`` on the shipped value
-#: (log-uniform). Sources: the ``# chosen: regularisation`` comments of ``config/<valve>.yaml``
-#: and each model's ``literal`` (the overrides that remove them).
-REGULARISATION: dict[str, dict[str, tuple[float, float]]] = {
-    "brake_valve": {
-        # Appendix B listing atan(10 f); the text of eqs. 3.11/3.13 says 100: 0.5x .. 10x covers both
-        "friction_sharpness": (0.5, 10.0),
-        "orifice_dp_transition": (1.0 / 3.0, 3.0),  # laminar blend below 50 Pa
-        "contact_width": (1.0 / 3.0, 3.0),  # seat contacts faded in over 1 um
-        "poppet_stop_stiffness": (1.0 / 3.0, 3.0),  # a chosen metal-stop stiffness
-    },
-    "servo_valve": {
-        "orifice_dp_transition": (1.0 / 3.0, 3.0),
-        "contact_width": (1.0 / 3.0, 3.0),
-        "flapper_stop_stiffness": (1.0 / 3.0, 3.0),
-        "spool_stop_stiffness": (1.0 / 3.0, 3.0),
-    },
-    "ehpv": {
-        "contact_width": (1.0 / 3.0, 3.0),
-        "seat_stiffness": (1.0 / 3.0, 3.0),
-        "stop_stiffness": (1.0 / 3.0, 3.0),
-        "pilot_contact_stiffness": (1.0 / 3.0, 3.0),
-        "laminar_dp_pilot": (1.0 / 3.0, 3.0),
-        "laminar_dp_main": (1.0 / 3.0, 3.0),
-        "conductance_dp_floor": (1.0 / 3.0, 3.0),
-        "check_valve_open_dp": (1.0 / 3.0, 3.0),
-        "friction_velocity_smoothing": (1.0 / 3.0, 3.0),
-        "friction_bristle_stiffness": (1.0 / 3.0, 3.0),  # LuGre presliding: a smoothing of the stick
-    },
-    "epva": {
-        "contact_width": (1.0 / 3.0, 3.0),
-        "gas_dp_transition": (1.0 / 3.0, 3.0),
-        "oil_dp_transition": (1.0 / 3.0, 3.0),
-        "check_valve_dp": (1.0 / 3.0, 3.0),
-        "inlet_area_width": (1.0 / 3.0, 3.0),
-        "damper_blend_width": (1.0 / 3.0, 3.0),
-        "clamp_current": (1.0 / 3.0, 3.0),
-        "spool_switch_width": (1.0 / 3.0, 3.0),
-        "seat_stiffness": (1.0 / 3.0, 3.0),
-        "port_stop_stiffness": (1.0 / 3.0, 3.0),
-        "spool_stop_stiffness": (1.0 / 3.0, 3.0),
-    },
-}
 #: a model's ``literal`` overrides are regularisations too (any valve, registered later or not)
 DEFAULT_REGULARISATION_RANGE = (1.0 / 3.0, 3.0)
 
@@ -144,7 +102,7 @@ class Perturbation:
 
 def regularisation_of(model: ValveModel) -> dict[str, tuple[float, float]]:
     """The regularisation constants of ``model`` that are non-zero, with their factor ranges."""
-    table = dict(REGULARISATION.get(model.name, {}))
+    table = dict(gap_attribute(model.name, "REGULARISATION", {}))
     for name in type(model).literal:
         table.setdefault(name, DEFAULT_REGULARISATION_RANGE)
     names = type(model).parameter_names

@@ -1,24 +1,44 @@
 """Valve models, found by name (like python-can's interface registry).
 
-Adding a valve touches only its module, its ``config/<name>.yaml`` and one
-line here; nodes, ``simulate``, ``bench`` and ``gap`` look it up by name.
+The valves are packages registered in the entry-point group
+``valve_emulators.valves`` (:mod:`valve_emulators.valves`); this module is
+the model side of that registry: the model class of a name (and variant).
+Nodes, ``simulate``, ``bench`` and ``gap`` look a model up by name here.
 """
 
 from __future__ import annotations
 
 import importlib
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 from ..params import ParameterFile
+from ..valves import get as _valve
+from ..valves import names as _names
 from .base import Signal, StateVar, ValveModel
 
-#: valve name -> "module:Class"
-VALVES: dict[str, str] = {
-    "brake_valve": "valve_emulators.models.brake_valve:BrakeValve",
-    "servo_valve": "valve_emulators.models.servo_valve:ServoValve",
-    "ehpv": "valve_emulators.models.ehpv:EHPV",
-    "epva": "valve_emulators.models.epva:EPVA",
-}
+
+class _Models(Mapping[str, str]):
+    """valve name -> ``"module:Class"`` of its default model, read from the registry each time."""
+
+    def __getitem__(self, name: str) -> str:
+        try:
+            return _valve(name).model
+        except ValueError:
+            raise KeyError(name) from None
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(_names())
+
+    def __len__(self) -> int:
+        return len(_names())
+
+    def __repr__(self) -> str:
+        return repr(dict(self))
+
+
+#: valve name -> "module:Class" (every registered valve, :mod:`valve_emulators.valves`)
+VALVES: Mapping[str, str] = _Models()
 
 
 def load_class(target: str) -> type[ValveModel]:
@@ -33,10 +53,7 @@ def model_class(name: str, variant: str | None = None) -> type[ValveModel]:
     ``variant`` selects one of the class's :attr:`ValveModel.variants`
     (e.g. the EHPV's ``full`` or ``reduced`` model); None is the default.
     """
-    try:
-        target = VALVES[name]
-    except KeyError:
-        raise ValueError(f"unknown valve {name!r}; valid: {', '.join(sorted(VALVES))}") from None
+    target = _valve(name).model  # ValueError naming the valid ones
     cls = load_class(target)
     if variant is None or variant == "" or (not cls.variants and variant == "default"):
         return cls

@@ -78,6 +78,17 @@ class StateVar:
     scale: float
 
 
+def shipped_params_path(name: str) -> Path:
+    """The shipped parameter file of valve ``name``.
+
+    Its :class:`~valve_emulators.valves.Valve`'s ``params_file``, else ``config/<name>.yaml``.
+    """
+    from ..valves import registered
+
+    valve = registered().get(name)
+    return valve.config_path() if valve is not None else config_dir() / f"{name}.yaml"
+
+
 class ValveModel:
     """Base class: signals, parameters and the compiled right-hand side.
 
@@ -130,7 +141,7 @@ class ValveModel:
         config: str | Path | None = None,
         params_file: str | Path | None = None,
     ) -> None:
-        path = Path(config) if config else config_dir() / f"{self.name}.yaml"
+        path = Path(config) if config else shipped_params_path(self.name)
         shipped = ParameterFile.load(path)
         params = shipped.model
         missing = [n for n in self.parameter_names if n not in params]

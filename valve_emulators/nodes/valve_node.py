@@ -497,3 +497,18 @@ def main(valve: str, argv: list[str] | None = None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _module_main() -> int:
+    """``python -m valve_emulators.nodes.valve_node VALVE [--ros-args ...]``: any registered valve's node."""
+    if len(sys.argv) < 2 or sys.argv[1].startswith("-"):
+        from ..valves import names
+
+        print(f"usage: python -m valve_emulators.nodes.valve_node VALVE [--ros-args ...]; valves: {', '.join(names())}",
+              file=sys.stderr)
+        return 2
+    return main(sys.argv[1], [sys.argv[0]] + sys.argv[2:])
+
+
+if __name__ == "__main__":
+    raise SystemExit(_module_main())

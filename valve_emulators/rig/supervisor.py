@@ -54,14 +54,22 @@ def die_with_supervisor() -> None:
 
 
 def executable(name: str) -> list[str]:
-    """The console script ``name`` of this installation (what ``ros2 run`` runs)."""
+    """The console script ``name`` of this installation (what ``ros2 run`` runs).
+
+    Without one (a source tree, a valve of your own registered without a
+    script), a valve's node ``<valve>_node`` runs as the generic node module
+    with the valve's name, any other node as its module.
+    """
     script = Path(sys.executable).parent / name
     if script.exists():
         return [str(script)]
     found = shutil.which(name)
     if found:
         return [found]
-    return [sys.executable, "-m", f"valve_emulators.nodes.{name}"]
+    if (Path(__file__).resolve().parent.parent / "nodes" / f"{name}.py").exists() or not name.endswith("_node"):
+        return [sys.executable, "-m", f"valve_emulators.nodes.{name}"]
+    # the node process resolves the valve in its own registry (its environment may hold valves this one does not)
+    return [sys.executable, "-m", "valve_emulators.nodes.valve_node", name.removesuffix("_node")]
 
 
 @dataclass

@@ -7,10 +7,8 @@ imports this module in every pytest run of an environment with the package insta
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -52,15 +50,10 @@ def restore(previous: dict[str, str | None], environ: dict[str, str] | None = No
 
 
 def node_command(executable: str) -> list[str]:
-    """How ``ros2 run valve_emulators <executable>`` would start it here."""
-    script = Path(sys.executable).parent / executable
-    if script.exists():
-        return [str(script)]
-    found = shutil.which(executable)
-    if found:
-        return [found]
-    module = f"valve_emulators.nodes.{executable}"
-    return [sys.executable, "-m", module]
+    """How ``ros2 run valve_emulators <executable>`` would start it here (:func:`.rig.supervisor.executable`)."""
+    from ..rig.supervisor import executable as command
+
+    return command(executable)
 
 
 class NodeProcess:

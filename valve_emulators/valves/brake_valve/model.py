@@ -58,11 +58,11 @@ import math
 
 import numpy as np
 
-from ..jit import njit
-from ..physics.contact import engagement, one_sided_spring_damper
-from ..physics.friction import coulomb_atan, karnopp_stiction
-from ..physics.orifice import leaky_seat_opening, turbulent_orifice
-from .base import ParameterError, Signal, StateVar, UncertainParameter, ValveModel
+from ...jit import njit
+from ...models.base import ParameterError, Signal, StateVar, UncertainParameter, ValveModel
+from ...physics.contact import engagement, one_sided_spring_damper
+from ...physics.friction import coulomb_atan, karnopp_stiction
+from ...physics.orifice import leaky_seat_opening, turbulent_orifice
 
 PSI = 6894.75729  # Pa per psi, as in the Appendix B listing
 INCH = 0.0254
@@ -346,8 +346,8 @@ class BrakeValve(ValveModel):
     #: ``thesis``: eq. 2.6 with the ideal supply source; ``finite_reservoir``:
     #: the supply drawn from a reservoir that droops with the delivered air
     variants = {
-        "thesis": "valve_emulators.models.brake_valve:BrakeValve",
-        "finite_reservoir": "valve_emulators.models.brake_valve:BrakeValveReservoir",
+        "thesis": "valve_emulators.valves.brake_valve.model:BrakeValve",
+        "finite_reservoir": "valve_emulators.valves.brake_valve.model:BrakeValveReservoir",
     }
     fail_safe = {"pedal_travel": 0.0}
     literal = {"contact_width": 0.0, "orifice_dp_transition": 0.0}

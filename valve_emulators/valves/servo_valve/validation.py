@@ -26,9 +26,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..models import create
-from ..models.base import ValveModel
-from ..stepper import FixedRateStepper
+from ...models import create
+from ...models.base import ValveModel
+from ...stepper import FixedRateStepper
 
 LPM = 1.0 / 60000.0  # m^3/s per L/min
 MA = 1.0e-3

@@ -99,11 +99,11 @@ import math
 
 import numpy as np
 
-from ..jit import njit
-from ..physics.contact import engagement, one_sided_spring_damper
-from ..physics.gas import compressible_mass_flow
-from ..physics.orifice import turbulent_orifice
-from .base import ParameterError, Signal, StateVar, UncertainParameter, ValveModel
+from ...jit import njit
+from ...models.base import ParameterError, Signal, StateVar, UncertainParameter, ValveModel
+from ...physics.contact import engagement, one_sided_spring_damper
+from ...physics.gas import compressible_mass_flow
+from ...physics.orifice import turbulent_orifice
 
 PSI = 6894.757293168361  # Pa per psi
 P_ATM_DEFAULT = 101325.0

@@ -61,12 +61,12 @@ import math
 
 import numpy as np
 
-from ..jit import njit
-from ..physics.contact import one_sided_spring_damper
-from ..physics.nozzle_flapper import bernoulli_factor, flapper_force, nozzle_area
-from ..physics.orifice import series_area, turbulent_orifice, viscous_discharge_factor
-from ..physics.torque_motor import magnet_mmf, magnetic_stiffness, torque_constant, torque_motor_torque
-from .base import ParameterError, Signal, StateVar, UncertainParameter, ValveModel
+from ...jit import njit
+from ...models.base import ParameterError, Signal, StateVar, UncertainParameter, ValveModel
+from ...physics.contact import one_sided_spring_damper
+from ...physics.nozzle_flapper import bernoulli_factor, flapper_force, nozzle_area
+from ...physics.orifice import series_area, turbulent_orifice, viscous_discharge_factor
+from ...physics.torque_motor import magnet_mmf, magnetic_stiffness, torque_constant, torque_motor_torque
 
 BAR = 1.0e5
 ATM = 101325.0

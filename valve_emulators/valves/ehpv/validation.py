@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from ..models.ehpv import ATMOSPHERE, LPH_PER_SQRT_MPA, U_I, U_PA, U_PB, Y_FLOW, Y_KV, Y_YMP
-from ..stepper import FixedRateStepper
+from ...stepper import FixedRateStepper
+from .model import ATMOSPHERE, LPH_PER_SQRT_MPA, U_I, U_PA, U_PB, Y_FLOW, Y_KV, Y_YMP
 
 MPA = 1.0e6
 LPM = 1.0e-3 / 60.0
@@ -261,7 +261,7 @@ def calibrate_kvab(
     if currents is None:
         currents = np.round(np.arange(0.40, 1.5001, 0.01), 3)
     currents = np.asarray(currents, dtype=float)
-    from ..models.ehpv import output_flow
+    from .model import output_flow
 
     out: dict[str, list[float]] = {"kvab_position": positions.tolist()}
     p = model.parameter_vector()
@@ -339,7 +339,7 @@ def leakage(model: Any, dp: float = 6.5 * MPA, sigma: int = 1) -> float:
 
 def report(model: Any = None) -> list[dict]:
     """Comparison rows model vs paper (full model; the reduced one is exact by construction)."""
-    from ..models.ehpv import EHPV
+    from .model import EHPV
 
     model = EHPV() if model is None else model
     rows: list[dict] = []

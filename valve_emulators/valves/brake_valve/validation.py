@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..models.base import ValveModel
-from ..models.brake_valve import INCH, PSI
-from ..simulate import simulate
+from ...models.base import ValveModel
+from ...simulate import simulate
+from .model import INCH, PSI
 
 #: sec. 4.2: peak delivery pressure (psig) per input frequency (rad/s), eqs. 4.1-4.3
 PUBLISHED_PEAK_PSIG = {4.0: 110.6, 8.0: 93.1, 20.0: 68.0}
@@ -116,7 +116,7 @@ def semi_static(model: ValveModel, *, rate_hz: float | None = None, dwell: float
 def report(model: ValveModel | None = None, *, duration: float = 10.0) -> list[dict]:
     """Rows of the thesis comparison (what ``valve-emulators validate brake_valve`` prints)."""
     if model is None:
-        from ..models import create
+        from ...models import create
 
         model = create("brake_valve")
     rows = []

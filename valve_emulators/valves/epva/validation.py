@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..models.base import ValveModel
-from ..stepper import FixedRateStepper
+from ...models.base import ValveModel
+from ...stepper import FixedRateStepper
 
 PSI = 6894.757293168361  # Pa per psi
 P_ATM = 101325.0
@@ -148,8 +148,8 @@ def input_rows(test: Experiment | int, n_cycles: int = 3, rate_hz: float | None 
 def write_input_csv(test: Experiment | int, path: str | Path, n_cycles: int = 3, rate_hz: float | None = None) -> Path:
     """Write a test's input CSV (``time,solenoid_1,solenoid_2,supply_pressure``) for
     ``valve-emulators simulate epva --inputs IN.csv --out OUT.csv``."""
-    from ..models import create
-    from ..simulate import signal_units, write_csv
+    from ...models import create
+    from ...simulate import signal_units, write_csv
 
     path = Path(path)
     rows = np.array(input_rows(test, n_cycles, rate_hz), dtype=np.float64).reshape(-1, 4)
@@ -204,7 +204,7 @@ def bench_scenario(model: ValveModel) -> tuple[np.ndarray, np.ndarray]:
 
 
 def default_model() -> ValveModel:
-    from ..models import create
+    from ...models import create
 
     return create("epva")
 
@@ -451,7 +451,7 @@ def report(model: ValveModel | None = None) -> list[dict]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m valve_emulators.validation.epva [--csv DIR] [--rate HZ]``: print the matrix."""
+    """``python -m valve_emulators.valves.epva.validation [--csv DIR] [--rate HZ]``: print the matrix."""
     import argparse
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -35,7 +35,7 @@ Figures 4-7 (solenoid force, spring curves, internal conductances, flow
 forces) are not in the text; the tables in ``config/ehpv.yaml`` are our
 choices, each documented there, with the main-stage conductance
 ``K_vAB(y_mp, sigma)`` calibrated so that the full model reproduces Table 4
-(see :func:`valve_emulators.validation.ehpv.calibrate_kvab`).
+(see :func:`valve_emulators.valves.ehpv.validation.calibrate_kvab`).
 
 Regularisation (ours; ``test/test_ehpv_regularisation.py`` shows it moves no
 validation number): check valves are faded in over ``check_valve_open_dp``;
@@ -63,13 +63,13 @@ from typing import Any
 
 import numpy as np
 
-from ..jit import njit
-from ..params import Parameter, ParameterError, check_numeric
-from ..physics.contact import engagement, one_sided_spring_damper
-from ..physics.friction import karnopp_stiction, lugre_bristle_rate, lugre_force
-from ..physics.orifice import check_valve_flow, signed_sqrt
-from ..physics.tables import interp1, interp1_slope, interp2
-from .base import Signal, StateVar, UncertainParameter, ValveModel
+from ...jit import njit
+from ...models.base import Signal, StateVar, UncertainParameter, ValveModel
+from ...params import Parameter, ParameterError, check_numeric
+from ...physics.contact import engagement, one_sided_spring_damper
+from ...physics.friction import karnopp_stiction, lugre_bristle_rate, lugre_force
+from ...physics.orifice import check_valve_flow, signed_sqrt
+from ...physics.tables import interp1, interp1_slope, interp2
 
 LPH_PER_SQRT_MPA = 1.0e-3 / 3600.0 / 1.0e3  # m^3/s/sqrt(Pa) per LPH/sqrt(MPa) (Table 4 units)
 ATMOSPHERE = 101325.0
@@ -482,8 +482,8 @@ class EHPV(TableParameters, ValveModel):
     output = ehpv_output
     regimes = REGIMES
     variants = {
-        "full": "valve_emulators.models.ehpv:EHPV",
-        "reduced": "valve_emulators.models.ehpv:EHPVReduced",
+        "full": "valve_emulators.valves.ehpv.model:EHPV",
+        "reduced": "valve_emulators.valves.ehpv.model:EHPVReduced",
     }
     fail_safe = {"solenoid_current": 0.0}
     rtol = 1.0e-3
