@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -254,24 +252,32 @@ def _run_in_process(scripts: list[Script], duration: float, tick: float) -> list
 
 
 def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir: Path) -> list[_Recorder]:
+    """``--via topics``: one node process per valve in the root namespace (as ``ros2 run valve_emulators
+    <valve>_node``), no CAN bus, driven over the valves' topics."""
+    from .rig.config import BridgeSpec, RigSpec, SupervisorSpec, ValveInstance
+    from .rig.session import RigSession
+
+    rig = RigSpec("demo_topics", None, [ValveInstance(s.valve, "/") for s in scripts], BridgeSpec(), SupervisorSpec())
+    session = RigSession(rig, log_dir).start()
+    try:
+        return _drive_over_topics(session, scripts, duration, tick, log_dir)
+    finally:
+        session.stop()
+
+
+def _drive_over_topics(session: Any, scripts: list[Script], duration: float, tick: float,
+                       log_dir: Path) -> list[_Recorder]:
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import FluidPressure
 
     from .nodes.messages import message_type, scalar_message
-    from .rig.supervisor import executable
 
-    procs = []
-    for s in scripts:
-        log = (log_dir / f"{s.valve}_node.log").open("w")
-        procs.append((subprocess.Popen(executable(f"{s.valve}_node"), stdout=log, stderr=subprocess.STDOUT), log))
     rclpy.init()
     node = rclpy.create_node("valve_emulators_demo")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     latest: dict[str, dict[str, float]] = {s.valve: {} for s in scripts}
-    rates: dict[str, str] = {}
     pubs: dict[str, dict[str, tuple]] = {}
     recs = []
     for s in scripts:
@@ -289,12 +295,6 @@ def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir:
 
             node.create_subscription(mt, sig.name, cb, 1)  # only the newest value matters
 
-    def on_diag(msg: DiagnosticArray) -> None:
-        for st in msg.status:
-            values = {kv.key: kv.value for kv in st.values}
-            rates[st.hardware_id] = values.get("tick_rate_achieved_hz", "?")
-
-    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
     try:
         print("waiting for the valve nodes (ROS discovery) ...", flush=True)
         deadline = time.monotonic() + 60.0
@@ -304,9 +304,9 @@ def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir:
                         if p.topic_name.rsplit("/", 1)[-1] in s.commands(0.0))
             if ready and all(latest[s.valve] for s in scripts):
                 break
-            for p, _log in procs:
-                if p.poll() is not None:
-                    raise RuntimeError(f"a valve node exited with {p.returncode}; see {log_dir}")
+            for child in session.supervisor.children:
+                if not child.running():
+                    raise RuntimeError(f"{child.name} exited with {child.proc.returncode}; see {child.log_path}")
         else:
             raise RuntimeError(f"valve nodes not discovered within 60 s; see the logs in {log_dir}")
         t0 = time.monotonic()
@@ -322,7 +322,8 @@ def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir:
                     pub, mt = pubs[s.valve][name]
                     pub.publish(scalar_message(mt, value))
                 rec.add(t, cmds, latest[s.valve])
-                parts.append(_show(s, {**cmds, **latest[s.valve]}) + f"  {rates.get('/' + s.valve, '?')} Hz")
+                rate = session.monitor.get(f"/{s.valve}").values.get("tick_rate_achieved_hz", "?")
+                parts.append(_show(s, {**cmds, **latest[s.valve]}) + f"  {rate} Hz")
             if live.due(t):
                 live.show(t, duration, parts)
             end = t0 + t + tick
@@ -330,15 +331,6 @@ def _run_processes(scripts: list[Script], duration: float, tick: float, log_dir:
                 executor.spin_once(timeout_sec=rem)
         live.end()
     finally:
-        for p, _log in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for (p, log) in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-            log.close()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

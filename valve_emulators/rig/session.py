@@ -1,6 +1,7 @@
-"""One way to run a rig and drive it over CAN: :class:`RigSession`.
+"""One way to run a rig (and drive it over CAN): :class:`RigSession`.
 
-``demo``, ``bench soak`` and ``bench can`` run a rig file this way::
+``demo``, ``bench soak``, ``bench can`` and the testing kit's ``start_rig``
+run a rig this way::
 
     with RigSession(load_rig("rig_default.yaml"), Path("logs")) as rig:
         print(rig.description)
@@ -21,6 +22,11 @@ Where it runs (printed as :attr:`description`):
   (:class:`~.host.InProcessHost`: one ROS context, each valve still its own
   node and, on ``in_node``, its own CAN endpoint on that bus); on ``bridge``
   the nodes stay processes and the bridge node runs in a thread here.
+
+A rig without a CAN bus (``can:`` off: the testing kit, ``demo --via topics``)
+runs its valve nodes the same way, as supervised processes (``host="processes"``,
+the default) or in this process (``host="one_process"``), and talks to them
+over ROS topics only.
 """
 
 from __future__ import annotations
@@ -52,19 +58,40 @@ def add_bus_option(parser: Any) -> None:
 class RigSession:
     """Start, watch and stop a rig and its CAN bus (see the module docstring)."""
 
-    def __init__(self, rig: RigSpec, log_dir: Path, *, host: str = "auto", bus: str | None = None) -> None:
-        if not rig.can_bridge.enabled:
-            raise ValueError(f"{rig.name}: the rig has no CAN bus (can: in the rig file)")
+    def __init__(self, rig: RigSpec, log_dir: Path, *, host: str = "auto", bus: str | None = None,
+                 monitor: bool = True) -> None:
         if host not in ("auto", "processes", "one_process"):
             raise ValueError(f"host must be auto, processes or one_process, got {host!r}")
+        self.rig = rig
+        self.log_dir = Path(log_dir)
+        #: False: the rig has no CAN bus (ROS topics only; no ECU, no :meth:`wait_live`)
+        self.can = rig.can_bridge.enabled
+        self.supervisor: Supervisor | None = None
+        #: the node processes of the last :meth:`stop` (their exit codes, logs)
+        self.supervisor_children: list[Any] = []
+        self.host: Any = None
+        self.bridge_thread: Any = None
+        #: the ``/diagnostics`` listener (:class:`~.status.DiagnosticsMonitor`) while started (``monitor=True``)
+        self.monitor: Any = None
+        self._want_monitor = monitor
+        self._ecu: Any = None
+        self._moved_threads: list[tuple[int, int, int]] = []  # open_ecu's, put back by stop
+        n = len(rig.valves)
+        if not self.can:
+            if bus is not None:
+                raise ValueError(f"{rig.name}: --bus needs a rig with a CAN bus (can: in the rig file)")
+            self.interface = self.channel = self.path = self.config = None
+            self.bus_why = "no CAN bus"
+            self.one_process = host == "one_process"
+            where = "in this process (one ROS context)" if self.one_process else "processes"
+            self.description = f"{n} valve nodes {where}, ROS topics only (no CAN bus)"
+            return
         if bus is not None:  # replaces the rig file's can: interface (BUS_CHOICES)
             if bus not in BUS_CHOICES:
                 raise ValueError(f"bus must be one of {', '.join(BUS_CHOICES)}, got {bus!r}")
             rig.can_bridge.interface = bus
         from ..can.mapping import load as load_mapping
 
-        self.rig = rig
-        self.log_dir = Path(log_dir)
         self.interface, self.channel, self.bus_why = can_bus_of(rig)
         full = load_mapping(rig.can_bridge.mapping)
         mapped = {i.namespace for i in full.instances}
@@ -73,13 +100,6 @@ class RigSession:
         one_process = host == "one_process" or (host == "auto" and self.interface == "virtual"
                                                 and self.path == "in_node")
         self.one_process = one_process
-        self.supervisor: Supervisor | None = None
-        self.host: Any = None
-        self.bridge_thread: Any = None
-        self.monitor: Any = None
-        self._ecu: Any = None
-        self._moved_threads: list[tuple[int, int, int]] = []  # open_ecu's, put back by stop
-        n = len(rig.valves)
         if one_process:
             self.description = (f"{n} valve nodes in this process (one ROS context), each its own CAN endpoint "
                                 f"on {self.bus_why}")
@@ -100,7 +120,7 @@ class RigSession:
                 from .host import InProcessHost
 
                 extra = {ns: self.rig.can_bridge.node_arguments(ns, self.interface, self.channel)
-                         for ns in in_node_namespaces(self.rig)}
+                         for ns in in_node_namespaces(self.rig)} if self.can else {}
                 self.host = InProcessHost(self.rig, extra)
             else:
                 rig = self.rig
@@ -117,8 +137,9 @@ class RigSession:
                     self.bridge_thread = BridgeThread(interface=self.interface, channel=self.channel,
                                                       mapping_file=str(self.config.path),
                                                       namespaces=[i.namespace for i in self.config.instances])
-            self.monitor = DiagnosticsMonitor(f"rig_session_{os.getpid()}")
-            if self.supervisor is not None:
+            if self._want_monitor:
+                self.monitor = DiagnosticsMonitor(f"rig_session_{os.getpid()}")
+            if self.supervisor is not None and self.monitor is not None:
                 self.supervisor.on_down = self.monitor.announce_down
         except BaseException:
             self.stop()
@@ -144,6 +165,7 @@ class RigSession:
             self.host = None
         if self.supervisor is not None:
             self.supervisor.stop()
+            self.supervisor_children = list(self.supervisor.children)
             self.supervisor = None
 
     def __enter__(self) -> RigSession:
@@ -157,6 +179,7 @@ class RigSession:
         """A python-can bus on the rig's CAN bus (for an ECU); the caller shuts it down."""
         from ..can.bus import open_python_can_bus
 
+        self._need_can("open_bus")
         return open_python_can_bus(self.interface, self.channel, **kwargs)
 
     def open_ecu(self, **ecu_options: Any) -> Any:
@@ -173,6 +196,7 @@ class RigSession:
         from ..process import feeder_priority, fifo_python_threads
         from .host import SWITCH_INTERVAL_S
 
+        self._need_can("open_ecu")
         options = {"realtime_priority": self.ecu_priority(), **ecu_options}
         if options["realtime_priority"] > 0:
             sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -206,6 +230,18 @@ class RigSession:
                 raise RuntimeError(f"no live status frames within {timeout:g} s from {', '.join(missing)}; "
                                    f"see the logs in {self.log_dir}")
             time.sleep(0.05)
+
+    def _need_can(self, what: str) -> None:
+        if not self.can:
+            raise RuntimeError(f"{self.rig.name}: {what} needs a rig with a CAN bus (this one is ROS topics only)")
+
+    def child(self, namespace: str) -> Any:
+        """The supervised process (:class:`~.supervisor.Child`) of the valve node in ``namespace``; None in
+        this process."""
+        for child in self.supervisor.children if self.supervisor else []:
+            if child.namespace == namespace:
+                return child
+        return None
 
     def node_names(self) -> list[str]:
         return [v.node_name for v in self.rig.valves]

@@ -91,6 +91,17 @@ class Child:
     def pid(self) -> int | None:
         return self.proc.pid if self.proc else None
 
+    @property
+    def log(self) -> Path | None:
+        return self.log_path
+
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def output(self) -> str:
+        """What the process printed (its log file)."""
+        return self.log_path.read_text(errors="replace") if self.log_path and self.log_path.exists() else ""
+
 
 def can_bus_of(rig: RigSpec) -> tuple[str, str, str]:
     """``(interface, channel, why)`` of the rig's CAN bus (``auto``: :func:`~..can.ecu.choose_bus`)."""

@@ -30,7 +30,7 @@ _clock_nanosleep = types.ExternalFunction(
 
 
 @intrinsic
-def _data_pointer(typingctx, array):  # noqa: ANN001, ANN202 - numba intrinsic
+def data_pointer(typingctx, array):  # noqa: ANN001, ANN202 - numba intrinsic
     """``void *`` to the first element of a contiguous array."""
     sig = types.voidptr(array)
 
@@ -44,14 +44,14 @@ def _data_pointer(typingctx, array):  # noqa: ANN001, ANN202 - numba intrinsic
 @njit
 def monotonic_ns(timespec):
     """Nanoseconds of CLOCK_MONOTONIC; ``timespec`` is an int64[2] scratch array."""
-    _clock_gettime(CLOCK_MONOTONIC, _data_pointer(timespec))
+    _clock_gettime(CLOCK_MONOTONIC, data_pointer(timespec))
     return timespec[0] * 1_000_000_000 + timespec[1]
 
 
 @njit
 def realtime_ns(timespec):
     """Nanoseconds of CLOCK_REALTIME (the clock of the kernel's receive stamps); ``timespec``: int64[2] scratch."""
-    _clock_gettime(CLOCK_REALTIME, _data_pointer(timespec))
+    _clock_gettime(CLOCK_REALTIME, data_pointer(timespec))
     return timespec[0] * 1_000_000_000 + timespec[1]
 
 
@@ -60,7 +60,7 @@ def sleep_until_ns(timespec, deadline_ns):
     """Sleep to the absolute CLOCK_MONOTONIC time ``deadline_ns`` (EINTR: returns early)."""
     timespec[0] = deadline_ns // 1_000_000_000
     timespec[1] = deadline_ns % 1_000_000_000
-    return _clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, _data_pointer(timespec), _data_pointer(timespec))
+    return _clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, data_pointer(timespec), data_pointer(timespec))
 
 
 @njit

@@ -49,7 +49,7 @@ import numpy as np
 from numba import carray, types
 
 from ..jit import njit
-from .clock import _data_pointer
+from .clock import data_pointer
 from .transmit import TB_DATA_ID, crc8
 
 ROWS = 4  # command frames per receiver
@@ -286,7 +286,7 @@ def receive(ints, sigs, data, io, buf, delays, now_ns, real_ns, ev_ns, ev_idx, e
     for _ in range(DRAIN_MAX):
         io[IO_CONTROLLEN] = IO_CONTROL_BYTES
         io[IO_FLAGS] = 0
-        n = _recvmsg(fd, _data_pointer(io), np.int32(MSG_DONTWAIT))
+        n = _recvmsg(fd, data_pointer(io), np.int32(MSG_DONTWAIT))
         if n < 0:
             e = carray(_errno_location(), 1)[0]
             if e != EAGAIN and e != EINTR:

@@ -31,7 +31,7 @@ import numpy as np
 from numba import types
 
 from ..jit import njit
-from .clock import _data_pointer
+from .clock import data_pointer
 
 ROWS = 4  # frames per runtime
 SIGNALS = 16  # signals per frame
@@ -153,7 +153,7 @@ def transmit(ints, sigs, data, k, y, overdue_only):  # pragma: no cover - compil
             packet = data[row, TB_PACKET:TB_PACKET + PACKET]
             for a in range(ints[row, TI_ADDRESSES]):
                 addr = data[row, TB_ADDRESS + a * ADDRESS:TB_ADDRESS + (a + 1) * ADDRESS]
-                if _sendto(fd, _data_pointer(packet), length, MSG_DONTWAIT, _data_pointer(addr),
+                if _sendto(fd, data_pointer(packet), length, MSG_DONTWAIT, data_pointer(addr),
                            np.uint32(ints[row, TI_ADDRESS_LENGTH])) != length:
                     ok = False
             if ok:

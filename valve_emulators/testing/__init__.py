@@ -160,12 +160,12 @@ class ValveFactory:
         return running
 
     def close(self) -> None:
-        from .kit import _close_all
+        from .kit import close_all
 
         closers = [v.close for v in self._valves.values()] + [r.close for r in self._rigs.values()]
         self._valves.clear()
         self._rigs.clear()
-        _close_all(closers)
+        close_all(closers)
 
 
 @pytest.fixture(scope="module")

@@ -31,6 +31,7 @@ from ..models import model_class
 from ..models.base import ValveModel
 from ..params import PHYSICS
 from ..rig.config import BridgeSpec, RigSpec, SupervisorSpec, ValveInstance, instance_model, load_rig
+from ..rig.supervisor import Child
 from ..simulate import Trace, read_csv, signal_units, simulate, write_csv
 from .ros import NodeProcess, Probe
 
@@ -309,7 +310,7 @@ class EmulatedValve:
     watchdog (``input_timeout_s``) does not release them; 0: never.
     """
 
-    def __init__(self, instance: ValveInstance, probe: Probe, *, process: NodeProcess | None = None,
+    def __init__(self, instance: ValveInstance, probe: Probe, *, process: Child | NodeProcess | None = None,
                  keepalive_hz: float = 20.0, owned: Sequence[Callable[[], Any]] = ()) -> None:
         from sensor_msgs.msg import FluidPressure, JointState
 
@@ -664,7 +665,7 @@ class EmulatedValve:
         self._keepalive.join(timeout=2.0)
         # (the subscriptions go with the probe: destroying them while its executor spins can abort)
         owned, self._owned = self._owned, []
-        _close_all(owned)
+        close_all(owned)
 
 
 def _diagnostic_array() -> type:
@@ -680,10 +681,13 @@ def _sleep_until(t: float) -> None:
 
 
 # -- starting ----------------------------------------------------------------------------------
-def _stop_process(proc: NodeProcess) -> None:
-    rc = proc.stop()
-    if rc not in (0, -2):
-        raise RuntimeError(f"{proc.log or 'the node'} exited with {rc}:\n{proc.output()[-2000:]}")
+def _stop_session(session: Any) -> None:
+    """Stop the rig's nodes; a node process that did not end cleanly on SIGINT is an error (with its log)."""
+    session.stop()
+    for child in session.supervisor_children:
+        if child.last_exit not in (0, -2):
+            raise RuntimeError(f"{child.log_path or child.name} exited with {child.last_exit}:\n"
+                               f"{child.output()[-2000:]}")
 
 
 def start_valve(valve: str, namespace: str = "/", parameters: Mapping[str, Any] | None = None, *,
@@ -719,11 +723,11 @@ class EmulatedRig(dict):
             v.reset(timeout)
 
     def close(self) -> None:
-        _close_all([v.close for v in self.values()] + self._closers)
+        close_all([v.close for v in self.values()] + self._closers)
         self._closers = []
 
 
-def _close_all(closers: Sequence[Callable[[], Any]]) -> None:
+def close_all(closers: Sequence[Callable[[], Any]]) -> None:
     """Call every closer; re-raise the first error after all ran."""
     errors = []
     for close in closers:
@@ -740,35 +744,30 @@ def start_rig(rig: RigSpec | str | Path, *, in_process: bool = True, log_dir: st
     """Start the valve nodes of a rig (a :class:`RigSpec` or a rig file; its CAN bus is not started: topics
     only) and return them discovered, at rest, recording, seen by one probe participant.
 
-    ``in_process=True``: one :class:`~valve_emulators.rig.host.InProcessHost`
-    (one ROS context, each valve its own node); False: one process per valve.
+    The nodes run as :class:`~valve_emulators.rig.session.RigSession` runs every rig (``demo``, the
+    benches): ``in_process=True`` in this process (one ROS context, each valve its own node), False
+    one supervised process per valve (``<valve>_node`` as ``ros2 run`` starts it, stopped with SIGINT,
+    its log in ``log_dir``; a node that dies is reported, not restarted).
     """
     import os
     import tempfile
 
+    from ..rig.session import RigSession
+
     spec = rig if isinstance(rig, RigSpec) else load_rig(rig)
     closers: list[Callable[[], Any]] = []
-    processes: dict[str, NodeProcess] = {}
     result = EmulatedRig({}, closers)
     try:
-        if in_process:
-            from ..rig.host import InProcessHost
-
-            domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
-            host = InProcessHost(RigSpec(spec.name, spec.path, spec.valves, BridgeSpec(), spec.supervisor, domain))
-            closers.append(host.stop)
-        else:
-            logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="valve_emulators_"))
-            logs.mkdir(parents=True, exist_ok=True)
-            for inst in spec.valves:
-                log = logs / f"{inst.namespace.strip('/').replace('/', '_') or 'root'}_{inst.valve}_node.log"
-                proc = NodeProcess(inst.executable, *inst.ros_arguments(), log=log)
-                processes[inst.namespace] = proc
-                closers.append(lambda proc=proc: _stop_process(proc))
+        domain = int(os.environ.get("ROS_DOMAIN_ID", "0")) if in_process else spec.ros_domain_id
+        logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="valve_emulators_"))
+        topics = RigSpec(spec.name, spec.path, spec.valves, BridgeSpec(), spec.supervisor, domain)
+        session = RigSession(topics, logs, host="one_process" if in_process else "processes", monitor=False)
+        closers.append(lambda: _stop_session(session))
+        session.start()
         probe = Probe(f"valve_emulators_probe_{os.getpid()}")
         closers.insert(0, probe.close)  # the probe leaves before the nodes stop
         for inst in spec.valves:
-            result[inst.namespace] = EmulatedValve(inst, probe, process=processes.get(inst.namespace),
+            result[inst.namespace] = EmulatedValve(inst, probe, process=session.child(inst.namespace),
                                                    keepalive_hz=keepalive_hz)
         for v in result.values():
             v.wait_ready(timeout)
