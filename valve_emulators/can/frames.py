@@ -31,8 +31,8 @@ class Layout:
 
     For frames whose signals are all little-endian integers (every frame of
     the shipped DBC) this packs and unpacks with one ``int`` of the frame
-    bytes, 3-4x faster than ``cantools`` (which it reproduces bit for bit,
-    rounding included: ``test_can_dbc``); other frames go through cantools.
+    bytes, without cantools' per-signal work (it reproduces cantools bit for
+    bit, rounding included: ``test_can_dbc``); other frames go through cantools.
     """
 
     def __init__(self, message: Any) -> None:

@@ -86,8 +86,8 @@ def connect_runtime(bridge: CanBridge, namespace: str, runtime: ValveRuntime, *,
     the end of the tick it describes, where the bus is a socket the loop can
     write (``udp_loopback``); the sink then only keeps the endpoint's
     view (flags, Stale, counts) at :data:`VIEW_RATE_HZ` (at the frame's cycle
-    it cost the servo valve's node 11 % of a core, more than its real-time
-    thread). Elsewhere the sink sends it at the frame's cycle.
+    it cost a 1 kHz node more than its real-time thread: docs/realtime.md).
+    Elsewhere the sink sends it at the frame's cycle.
 
     Returns warnings (a status cycle that is not a whole number of ticks
     drifts against the broadcast manager's cycle).

@@ -10,10 +10,9 @@ them to its own work or its process, one at the floor's share loses them to
 the machine. :class:`Floor` runs it in a thread (SCHED_FIFO like the valves
 when asked) while a benchmark runs.
 
-Measured on the development machine (a 2-core VM, a C loop of the same kind
-for comparison): idle, 0.003-0.01 % of 1 kHz ticks more than a tick late; the
-same VM an hour later, idle too, 8-9 % (p99.9 11 ms): a shared machine's
-floor moves, which is why the benchmarks print it beside every figure.
+A shared machine's floor moves from one hour to the next, which is why the
+benchmarks print it beside every figure (its measured values, with their
+commands: docs/realtime.md).
 """
 
 from __future__ import annotations
