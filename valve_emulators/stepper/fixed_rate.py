@@ -106,9 +106,10 @@ class FixedRateStepper:
         self._ctl[_t.CTL_MAX_ATTEMPTS] = max_attempts
         self._ctl[_t.CTL_NEWTON_MAXIT] = newton_maxit
         self._ctl[_t.CTL_H_MAX] = min(self.dt, model.max_substep) if model.max_substep > 0 else self.dt
-        ws = _t.new_workspace(n)
-        self._jac, self._lu, self._piv, self._work = ws["jac"], ws["lu"], ws["piv"], ws["work"]
         self._stats = np.zeros(_t.ST_SIZE, dtype=np.int64)
+        #: the solver's arrays in one (:class:`~.trbdf2.Workspace`); the attributes below are the same arrays
+        self._ws = _t.new_workspace(self._ctl, self._atol, self._xscale, self._stats)
+        self._jac, self._lu, self._piv, self._work = self._ws.jac, self._ws.lu, self._ws.piv, self._ws.work
         self._y = np.zeros(len(model.outputs))
         # the real-time loop's record of the ticks it ran last (for a replay: realtime.py); rows x, u, ctl,
         # the Jacobian, its LU factors, the pivots, the solver's work rows
@@ -179,10 +180,7 @@ class FixedRateStepper:
         """
         if u is not None:
             self.u[:] = u
-        rc = self._k.integrate(
-            self.x, self.u, self._p, self.time, float(t_end), self._ctl, self._atol,
-            self._xscale, self._jac, self._lu, self._piv, self._work, self._stats,
-        )
+        rc = self._k.integrate(self.x, self.u, self._p, self.time, float(t_end), *self._ws)
         if rc == FAILED:
             self.x[:] = self._rest
             self._resets += 1
@@ -201,10 +199,7 @@ class FixedRateStepper:
         if u is not None:
             self.u[:] = u
         if not events:  # the node's common case: one compiled call
-            rc = self._k.integrate(
-                self.x, self.u, self._p, self.time, t_end, self._ctl, self._atol,
-                self._xscale, self._jac, self._lu, self._piv, self._work, self._stats,
-            )
+            rc = self._k.integrate(self.x, self.u, self._p, self.time, t_end, *self._ws)
             if rc == FAILED:
                 self.x[:] = self._rest
                 self._resets += 1
@@ -251,11 +246,8 @@ class FixedRateStepper:
         status = np.zeros(n_ticks, dtype=np.int64)
         t0 = self._t0 + self._tick_index * self.dt
         failed_before = int(self._stats[_t.ST_FAILED])
-        self._k.run_ticks(
-            self.x, self.u, self._p, t0, self.dt, int(n_ticks), ev_t, ev_u, self._rest,
-            self._ctl, self._atol, self._xscale, self._jac, self._lu, self._piv, self._work,
-            self._stats, ybuf, status,
-        )
+        self._k.run_ticks(self.x, self.u, self._p, t0, self.dt, int(n_ticks), ev_t, ev_u, self._rest, self._ws,
+                          ybuf, status)
         self._resets += int(self._stats[_t.ST_FAILED]) - failed_before
         self._tick_index += int(n_ticks)
         self.time = self._t0 + self._tick_index * self.dt
@@ -297,11 +289,12 @@ class FixedRateStepper:
             events = self._events
         snap, snap_i = self._replay_snapshot(clock, t_base)
         rc = (self._k.rt_chunk if kernel is None else kernel)(
-            self.x, self.u, self._p, self._ctl, self._atol, self._xscale, self._jac, self._lu, self._piv,
-            self._work, self._stats, clock, float(t_base), self.dt, events.time_ns, events.index, events.value,
-            events.counters, inbox.time_ns, inbox.index, inbox.value, inbox.counters, self._rest, hist, timespec,
-            watched, safe, outputs.values, outputs.time, snap, snap_i, transmitter.ints, transmitter.sigs,
-            transmitter.data, receiver.ints, receiver.sigs, receiver.data, receiver.io, receiver.buf, receiver.delays,
+            self.x, self.u, self._p, self._ws, clock, float(t_base), self.dt,
+            events.time_ns, events.index, events.value, events.counters,
+            inbox.time_ns, inbox.index, inbox.value, inbox.counters,
+            self._rest, hist, timespec, watched, safe, outputs.values, outputs.time, snap, snap_i,
+            transmitter.ints, transmitter.sigs, transmitter.data,
+            receiver.ints, receiver.sigs, receiver.data, receiver.io, receiver.buf, receiver.delays,
         )
         self._chunk_end = (self.x.copy(), self.u.copy(), id(clock), int(clock[_rt.CK_ORIGIN]), float(t_base))
         self._t0 = float(t_base)

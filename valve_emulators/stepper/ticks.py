@@ -8,18 +8,24 @@ from .trbdf2 import CTL_H, FAILED, OK, keep_step_after_split
 #: events closer than this fraction of a tick to a tick boundary are on it
 EVENT_EPS = 1e-9
 
-#: bound per model by ``kernels_for``: its ``integrate`` (``trbdf2``) and its ``output``
+#: bound per model by ``kernels_for``: its ``integrate`` (``trbdf2``) and its ``output``; ``run_ticks`` calls the
+#: model's copy of :func:`advance` (bound the same way)
 integrate = FreeName("integrate")
 output = FreeName("output")
 
 
-@template("integrate", "output")
-def run_ticks(
-    x, u0, p, t0, dt, n_ticks, ev_t, ev_u, x_rest, ctl, atol, xscale, jac, lu, piv, work, stats, ybuf, status
-):  # pragma: no cover
-    """Loop ``n_ticks`` ticks of ``integrate``; outputs of tick k into ``ybuf[k]``.
+@template("integrate")
+def advance(x, u, p, t0, t1, ws):  # pragma: no cover - compiled
+    """``integrate`` from ``t0`` to ``t1`` in the solver's :class:`~.trbdf2.Workspace` ``ws``: what the
+    compiled loops (this module's, ``realtime.rt_chunk``) call."""
+    return integrate(x, u, p, t0, t1, ws.ctl, ws.atol, ws.xscale, ws.jac, ws.lu, ws.piv, ws.work, ws.stats)
 
-    Template: ``integrate`` and ``output`` are bound per model. Events
+
+@template("advance", "output")
+def run_ticks(x, u0, p, t0, dt, n_ticks, ev_t, ev_u, x_rest, ws, ybuf, status):  # pragma: no cover
+    """Loop ``n_ticks`` ticks of ``advance`` (``ws``: the solver's workspace); outputs of tick k into ``ybuf[k]``.
+
+    Template: ``advance`` and ``output`` are bound per model. Events
     ``(ev_t[j], ev_u[j])`` replace the inputs at time ``ev_t[j]``; an event
     inside a tick splits it; one within ``EVENT_EPS`` ticks of a tick boundary
     counts as on it (sample times and ``k * dt`` differ in the last bit). A
@@ -38,17 +44,17 @@ def run_ticks(
         t = ta
         worst = OK
         while j < n_ev and ev_t[j] < tb - eps:
-            rc = integrate(x, u, p, t, ev_t[j], ctl, atol, xscale, jac, lu, piv, work, stats)
+            rc = advance(x, u, p, t, ev_t[j], ws)
             worst = max(worst, rc)
             if rc == FAILED:
                 x[:] = x_rest
             t = ev_t[j]
             u[:] = ev_u[j]
             j += 1
-        h_keep = ctl[CTL_H]
-        rc = integrate(x, u, p, t, tb, ctl, atol, xscale, jac, lu, piv, work, stats)
+        h_keep = ws.ctl[CTL_H]
+        rc = advance(x, u, p, t, tb, ws)
         if t > ta:
-            keep_step_after_split(ctl, h_keep)
+            keep_step_after_split(ws.ctl, h_keep)
         worst = max(worst, rc)
         if rc == FAILED:
             x[:] = x_rest

@@ -32,6 +32,7 @@ Nothing here knows which valve it is integrating.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -451,11 +452,25 @@ def keep_step_after_split(ctl, h_keep):  # pragma: no cover - compiled
         ctl[CTL_H] = h_keep
 
 
-def new_workspace(n: int) -> dict[str, np.ndarray]:
-    """Arrays the kernels work in (allocated once per stepper)."""
-    return {
-        "jac": np.zeros((n, n)),
-        "lu": np.zeros((n, n)),
-        "piv": np.zeros(n, dtype=np.int64),
-        "work": np.zeros((workspace_rows(n), n)),
-    }
+class Workspace(NamedTuple):
+    """The arrays the solver works in, one per stepper: :func:`integrate`'s arguments after the times.
+
+    The compiled loops (``ticks.run_ticks``, ``realtime.rt_chunk``) take it as one argument and
+    hand it to ``ticks.advance``; plain Python calls ``integrate(x, u, p, t0, t1, *ws)``.
+    """
+
+    ctl: np.ndarray  # float64 [CTL_SIZE]: tolerances, limits, the step size carried between calls
+    atol: np.ndarray  # float64 [n]: absolute tolerance per state
+    xscale: np.ndarray  # float64 [n]: typical magnitude per state (Newton's scaling)
+    jac: np.ndarray  # float64 [n, n]: the Jacobian it re-uses
+    lu: np.ndarray  # float64 [n, n]: its LU factors
+    piv: np.ndarray  # int64 [n]: their pivots
+    work: np.ndarray  # float64 [workspace_rows(n), n]: stage vectors, the sparse Jacobian's groups
+    stats: np.ndarray  # int64 [ST_SIZE]: counters
+
+
+def new_workspace(ctl: np.ndarray, atol: np.ndarray, xscale: np.ndarray, stats: np.ndarray) -> Workspace:
+    """A :class:`Workspace` around these settings and counters (the matrices allocated here, once per stepper)."""
+    n = atol.shape[0]
+    return Workspace(ctl, atol, xscale, np.zeros((n, n)), np.zeros((n, n)), np.zeros(n, dtype=np.int64),
+                     np.zeros((workspace_rows(n), n)), stats)
