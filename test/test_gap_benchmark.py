@@ -73,3 +73,12 @@ def test_benchmark_run_reports_accuracy_reduction_and_false_alarms():
     assert "top-1 accuracy" in summary and "false alarms on clean cases" in summary
     table = res.table()
     assert table.startswith("| truth \\ verdict |")
+    # the JSON of the same run (gap benchmark --json): each case as the table counts it
+    import json
+
+    data = json.loads(json.dumps(res.to_dict(), default=float))
+    assert data["benchmark"] == "blind" and data["summary"] == summary
+    assert [(c["truth"], c["predicted"]) for c in data["cases"]] == [(r.case.truth.label, r.predicted)
+                                                                      for r in res.results]
+    for c in data["cases"]:
+        assert f"| {c['truth']} |" in table and c["predicted"] in table

@@ -126,14 +126,24 @@ def test_a_fixed_seed_subset_runs_and_is_scored_against_the_goals():
 
 
 @pytest.mark.slow
-def test_the_command_line_switch_runs_the_perturbed_benchmark(capsys):
+def test_the_command_line_switch_runs_the_perturbed_benchmark(capsys, tmp_path):
+    import json
+
     from valve_emulators.cli import main
 
     assert main(["gap", "benchmark", "--perturbed", "--valve", "servo_valve", "--cases", "1", "--seed", "3",
-                 "--quiet"]) == 0
+                 "--quiet", "--json", str(tmp_path / "bench.json")]) == 0
     out = capsys.readouterr().out
     assert out.startswith("valve-emulators gap benchmark --perturbed --valve servo_valve --cases 1 --seed 3")
     assert "| parameters_only |" in out and "parameter error only: no effect named" in out
+    # --json: the same run, case by case, and the summary the table printed
+    data = json.loads((tmp_path / "bench.json").read_text())
+    assert data["benchmark"] == "perturbed" and len(data["cases"]) == 1
+    case = data["cases"][0]
+    assert case["valve"] == "servo_valve" and case["kind"] == "parameters" and case["truth"] == "parameters_only"
+    assert "| parameters_only | " in out and case["predicted"] in out
+    for key, value in data["summary"].items():
+        assert f"- {key}: {value}" in out
     assert main(["gap", "benchmark", "--perturbed", "--outside", "2", "--quiet"]) == 2
 
 

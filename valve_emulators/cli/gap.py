@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from ..params import ParameterError
 from .common import add_model_arguments, fail, model_from_args
@@ -163,10 +164,20 @@ def _benchmark(args: argparse.Namespace) -> int:
               + (f" --calibration-set {args.calibration_set}" if args.calibration_set != "declared" else ""))
         print()
         print(pres.table())
-        return 0
+        return _write_benchmark_json(pres, args.json)
     res = benchmark.run(valves, n_cases, args.seed, n_jobs=max(1, args.jobs), outside=max(0, args.outside), log=log)
     print(f"valve-emulators gap benchmark {' '.join('--valve ' + v for v in valves)} --cases {n_cases} "
           f"--seed {args.seed}" + (f" --outside {args.outside}" if args.outside else ""))
     print()
     print(res.table())
+    return _write_benchmark_json(res, args.json)
+
+
+def _write_benchmark_json(result: object, path: str | None) -> int:
+    """``--json`` of the benchmark: every case and the summary (``to_dict``)."""
+    if path:
+        import json
+
+        Path(path).write_text(json.dumps(result.to_dict(), indent=1, default=float) + "\n")
+        print(f"wrote {path}")
     return 0

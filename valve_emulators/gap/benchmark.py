@@ -36,6 +36,7 @@ import time
 from collections import Counter, defaultdict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -358,6 +359,14 @@ class BenchmarkResult:
     def table(self) -> str:
         """Markdown confusion table (rows: truth, columns: verdict) and the summary."""
         return confusion_markdown(self.results, self.summary())
+
+    def to_dict(self) -> dict[str, Any]:
+        """The run as JSON-ready data (``gap benchmark --json``): every case, then the summary."""
+        cases = [{"valve": r.case.valve, "index": r.case.index, "truth": r.case.truth.label, "status": r.status,
+                  "predicted": r.predicted, "confidence": r.confidence, "heldout_reduction": r.heldout_reduction,
+                  "correct": r.correct, "worst_regime": r.worst_regime, "seconds": r.seconds}
+                 for r in self.results]
+        return {"benchmark": "blind", "cases": cases, "summary": self.summary()}
 
     def summary(self) -> dict:
         eff = [r for r in self.results if r.case.truth.effect is not None and not r.case.truth.label.startswith("out")
@@ -734,6 +743,20 @@ class PerturbedBenchmarkResult:
     def table(self) -> str:
         """Markdown confusion table (rows: truth, columns: verdict) and the summary against the goals."""
         return confusion_markdown(self.results, self.summary())
+
+    def to_dict(self) -> dict[str, Any]:
+        """The run as JSON-ready data (``gap benchmark --perturbed --json``): every case, then the summary."""
+        cases = []
+        for r in self.results:
+            tr = r.case.truth
+            cases.append({
+                "valve": r.case.valve, "index": r.case.index, "kind": tr.kind, "truth": tr.label,
+                "effects": [{"id": e.id, "signal": e.signal, "values": dict(v)} for e, v in tr.effects],
+                "undetectable": tr.undetectable, "status": r.status, "predicted": r.predicted,
+                "confidence": r.confidence, "heldout_reduction": r.heldout_reduction, "scores": r.scores,
+                "worst_regime": r.worst_regime, "baseline_excess_gap": r.baseline_excess_gap,
+                "baseline_noise_ratio": r.baseline_noise_ratio, "seconds": r.seconds})
+        return {"benchmark": "perturbed", "cases": cases, "summary": self.summary()}
 
     def summary(self) -> dict[str, str | int]:
         s = self.scored()
