@@ -15,7 +15,6 @@ driven (on this branch: the brake valve).
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import signal
@@ -54,12 +53,9 @@ GUEST_RATE_HZ = 500.0  # the tick rate of the valves whose default is higher (se
 
 
 def driven_instances(config):
-    """Instances whose valve is registered and has a node module (others are added by the registry)."""
-    out = []
-    for inst in config.instances:
-        if inst.valve in VALVES and importlib.util.find_spec(f"valve_emulators.nodes.{inst.valve}_node"):
-            out.append(inst)
-    return out
+    """Instances whose valve is registered (every registered valve has a node: its console script, or
+    ``python -m valve_emulators.nodes.valve_node VALVE``)."""
+    return [inst for inst in config.instances if inst.valve in VALVES]
 
 
 def bitwise_crc8(data: bytes) -> int:

@@ -88,3 +88,15 @@ def test_register_and_unregister_in_a_running_process():
     finally:
         valves.unregister("brake_twin")
     assert "brake_twin" not in VALVES
+
+
+def test_the_socketcan_suite_drives_every_shipped_valve():
+    """The UML guest's end-to-end test is parametrised from the mapping and the registry: it must not
+    lose a valve silently (it once lost all four when their node modules moved)."""
+    pytest.importorskip("rclpy")
+    pytest.importorskip("can")
+    import test_can_socketcan as suite
+
+    from valve_emulators.can.mapping import load
+
+    assert {inst.valve for inst in suite.driven_instances(load())} >= set(valves.SHIPPED)
