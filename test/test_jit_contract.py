@@ -86,9 +86,8 @@ def test_a_free_name_called_from_python_says_what_it_is():
     (trbdf2.jacobian, ("rhs",)),
     (trbdf2.newton_stage, ("rhs",)),
     (trbdf2.integrate, ("rhs", "jacobian", "newton_stage")),
-    (ticks.advance, ("integrate",)),
-    (ticks.run_ticks, ("advance", "output")),
-    (realtime.rt_chunk, ("advance", "output", "monotonic_ns", "sleep_until_ns")),
+    (ticks.run_ticks, ("integrate", "output")),
+    (realtime.rt_chunk, ("integrate", "output", "monotonic_ns", "sleep_until_ns")),
 ])
 def test_the_stepper_templates_declare_exactly_the_names_they_read_unbound(kernel, names):
     assert jit.free_names(kernel) == names

@@ -2,9 +2,9 @@
 
 :func:`kernels_for` binds the free names of the templates (:func:`valve_emulators.jit.template`) to
 one model's compiled ``rhs`` and ``output``: ``trbdf2``'s ``jacobian``, ``newton_stage`` and
-``integrate``, ``ticks.advance`` (``integrate`` on the solver's workspace), then the loops built on
-it (``ticks.run_ticks``, what ``simulate`` runs; ``realtime.rt_chunk``, the real-time loop). Each
-copy is compiled once per class and cached on disk.
+``integrate``, then the loops built on ``integrate`` (``ticks.run_ticks``, what ``simulate`` runs;
+``realtime.rt_chunk``, the real-time loop), which take the solver's arrays as one
+:class:`~.trbdf2.Workspace`. Each copy is compiled once per class and cached on disk.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from typing import Any
 from .. import jit
 from . import clock as _clock
 from . import realtime as _rt
-from . import ticks as _ticks
 from . import trbdf2 as _t
+from .ticks import run_ticks as _run_ticks
 
 
 @dataclass
@@ -24,7 +24,6 @@ class Kernels:
     """The compiled functions of one model class."""
 
     integrate: Any
-    advance: Any
     run_ticks: Any
     rt_chunk: Any
     output: Any
@@ -38,7 +37,7 @@ class Kernels:
         Its ``timespec`` argument is the clock: ``[now_ns, ns each reading costs]``.
         """
         if self._virtual is None:
-            self._virtual = jit.specialise(_rt.rt_chunk, f"{self.tag}_virtual_clock", advance=self.advance,
+            self._virtual = jit.specialise(_rt.rt_chunk, f"{self.tag}_virtual_clock", integrate=self.integrate,
                                            output=self.output, monotonic_ns=_clock.virtual_now_ns,
                                            sleep_until_ns=_clock.virtual_sleep_until_ns)
         return self._virtual
@@ -56,10 +55,9 @@ def kernels_for(model_cls: type) -> Kernels:
         jac = jit.specialise(_t.jacobian, tag, rhs=rhs)
         newton = jit.specialise(_t.newton_stage, tag, rhs=rhs)
         integ = jit.specialise(_t.integrate, tag, rhs=rhs, jacobian=jac, newton_stage=newton)
-        adv = jit.specialise(_ticks.advance, tag, integrate=integ)
-        run = jit.specialise(_ticks.run_ticks, tag, advance=adv, output=model_cls.output)
-        chunk = jit.specialise(_rt.rt_chunk, tag, advance=adv, output=model_cls.output,
+        run = jit.specialise(_run_ticks, tag, integrate=integ, output=model_cls.output)
+        chunk = jit.specialise(_rt.rt_chunk, tag, integrate=integ, output=model_cls.output,
                                monotonic_ns=_clock.monotonic_ns, sleep_until_ns=_clock.sleep_until_ns)
-        ker = Kernels(integ, adv, run, chunk, model_cls.output, rhs, tag)
+        ker = Kernels(integ, run, chunk, model_cls.output, rhs, tag)
         _KERNELS[model_cls] = ker
     return ker

@@ -137,10 +137,9 @@ LAG_BINS_PER_TICK = 64
 RING = 4096
 OUT_RING = 256
 
-#: bound per model by ``kernels_for``: its ``advance`` (``ticks``: ``integrate`` on the solver's workspace) and
-#: its ``output``; and the clock the loop reads and sleeps on: CLOCK_MONOTONIC (:mod:`.clock`), or a virtual one
-#: in tests (:func:`.clock.virtual_clock`)
-advance = FreeName("advance")
+#: bound per model by ``kernels_for``: its ``integrate`` (``trbdf2``) and its ``output``; and the clock the
+#: loop reads and sleeps on: CLOCK_MONOTONIC (:mod:`.clock`), or a virtual one in tests (:func:`.clock.virtual_clock`)
+integrate = FreeName("integrate")
 output = FreeName("output")
 monotonic_ns = FreeName("monotonic_ns")
 sleep_until_ns = FreeName("sleep_until_ns")
@@ -169,16 +168,18 @@ def _account(rc, worst, x, x_rest, clock):  # pragma: no cover - compiled
     return rc if rc > worst else worst
 
 
-@template("advance", "output", "monotonic_ns", "sleep_until_ns")
+@template("integrate", "output", "monotonic_ns", "sleep_until_ns")
 def rt_chunk(x, u, p, ws, clock, t_base, dt,
              ev_ns, ev_idx, ev_val, ev_ctr, in_ns, in_idx, in_val, in_ctr, x_rest, hist, ts, watched, safe,
              obuf, otime, snap, snap_i, tx_ints, tx_sigs, tx_data,
              rx_ints, rx_sigs, rx_data, rx_io, rx_buf, rx_delays):  # pragma: no cover
     """Run grid ticks until ``CK_STOP`` or ``clock[CK_K]`` reaching ``CK_K_END``; returns the worst status.
 
-    ``ws``: the solver's :class:`~.trbdf2.Workspace` (its matrices are part of a replay's snapshot).
+    ``ws``: the solver's :class:`~.trbdf2.Workspace` (its matrices are part of a replay's snapshot), taken
+    apart here once: ``integrate`` takes its arrays one by one (a tuple passed on in every call cost this
+    loop ~0.1 us a tick, measured; docs/stepper.md).
     """
-    ctl, jac, lu, piv, work = ws.ctl, ws.jac, ws.lu, ws.piv, ws.work
+    ctl, atol, xscale, jac, lu, piv, work, stats = ws
     period = clock[CK_PERIOD]
     origin = clock[CK_ORIGIN]
     n_ring = ev_ns.shape[0]
@@ -287,13 +288,13 @@ def rt_chunk(x, u, p, ws, clock, t_base, dt,
                         break  # belongs to a later tick
                     te = pa + ((ev_ns[slot] - pstart) / period) * dt
                     if te > t + eps and te < pb - eps:
-                        rc = advance(x, u, p, t, te, ws)
+                        rc = integrate(x, u, p, t, te, ctl, atol, xscale, jac, lu, piv, work, stats)
                         worst = _account(rc, worst, x, x_rest, clock)
                         t = te
                     u[ev_idx[slot]] = ev_val[slot]
                     q += 1
                 h_keep = ctl[CTL_H]
-                rc = advance(x, u, p, t, pb, ws)
+                rc = integrate(x, u, p, t, pb, ctl, atol, xscale, jac, lu, piv, work, stats)
                 if t > pa:
                     keep_step_after_split(ctl, h_keep)
                 worst = _account(rc, worst, x, x_rest, clock)
@@ -358,7 +359,7 @@ def rt_chunk(x, u, p, ws, clock, t_base, dt,
                     clock[CK_EV_LATE_MAX] = start - t_recv
             te = ta + ((t_recv - start) / period) * dt
             if te > t + eps and te < tb - eps:
-                rc = advance(x, u, p, t, te, ws)
+                rc = integrate(x, u, p, t, te, ctl, atol, xscale, jac, lu, piv, work, stats)
                 worst = _account(rc, worst, x, x_rest, clock)
                 t = te
             idx = ev_idx[slot]
@@ -373,7 +374,7 @@ def rt_chunk(x, u, p, ws, clock, t_base, dt,
             tail += 1
         ev_ctr[1] = tail
         h_keep = ctl[CTL_H]
-        rc = advance(x, u, p, t, tb, ws)
+        rc = integrate(x, u, p, t, tb, ctl, atol, xscale, jac, lu, piv, work, stats)
         if t > ta:
             keep_step_after_split(ctl, h_keep)
         worst = _account(rc, worst, x, x_rest, clock)

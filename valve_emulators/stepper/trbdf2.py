@@ -455,8 +455,8 @@ def keep_step_after_split(ctl, h_keep):  # pragma: no cover - compiled
 class Workspace(NamedTuple):
     """The arrays the solver works in, one per stepper: :func:`integrate`'s arguments after the times.
 
-    The compiled loops (``ticks.run_ticks``, ``realtime.rt_chunk``) take it as one argument and
-    hand it to ``ticks.advance``; plain Python calls ``integrate(x, u, p, t0, t1, *ws)``.
+    The compiled loops (``ticks.run_ticks``, ``realtime.rt_chunk``) take it as one argument (and its
+    arrays apart, once a call); plain Python calls ``integrate(x, u, p, t0, t1, *ws)``.
     """
 
     ctl: np.ndarray  # float64 [CTL_SIZE]: tolerances, limits, the step size carried between calls
