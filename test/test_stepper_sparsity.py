@@ -88,7 +88,7 @@ def test_a_dependence_outside_the_pattern_turns_grouping_off_within_a_check():
     seen[i, j] = False
     groups, rows = pack(seen)
     st.use_column_groups()
-    st._work[t.GROUP_ROW:] = rows
+    st._ws.work[t.GROUP_ROW:] = rows
     st._ctl[t.CTL_NGROUPS] = groups
     _demo(st, model, "epva", 8.0)
     assert st.stats().jacobians > t.JAC_CHECK_EVERY

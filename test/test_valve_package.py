@@ -24,6 +24,8 @@ import numpy as np
 import pytest
 import tomllib
 
+from valve_emulators.simulate import read_csv
+
 pytestmark = pytest.mark.slow  # fresh interpreters (numba compiles the toy's kernels once per cache)
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -62,10 +64,9 @@ def cli(env: dict[str, str], *args: str, cwd: Path) -> subprocess.CompletedProce
 
 
 def read_simulated(path: Path) -> dict[str, np.ndarray]:
-    lines = [line for line in path.read_text().splitlines() if not line.startswith("#")]
-    header = lines[0].split(",")
-    data = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
-    return {name: data[:, j] for j, name in enumerate(header)}
+    """``simulate``'s output CSV as columns by name (the time among them)."""
+    trace = read_csv(path)
+    return {"time": trace.time, **trace.columns}
 
 
 def test_the_registry_finds_it_after_the_shipped_valves(toy_env, tmp_path):

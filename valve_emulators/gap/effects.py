@@ -656,7 +656,7 @@ class ParameterEffect(Effect):
 
 
 # ---------------------------------------------------------------------------
-# EHPV (Opdenbosch et al.): active when the ehpv model declares the names
+# physics several valves share through their parameter names (each valve's own: valves/<valve>/gap.py)
 # ---------------------------------------------------------------------------
 class OilTemperature(ParameterEffect):
     """Oil temperature away from the model's: bulk modulus and viscosity change.
@@ -698,16 +698,6 @@ class OilTemperature(ParameterEffect):
             if name in model.parameters and name in type(model).parameter_names:
                 out[name] = float(model.parameters[name].value) * math.exp(-0.035 * dT)
         return out
-
-
-# ---------------------------------------------------------------------------
-# servo valve (Sadooghi et al.)
-# ---------------------------------------------------------------------------
-
-
-# ---------------------------------------------------------------------------
-# EPVA (electro-pneumatic valve actuator)
-# ---------------------------------------------------------------------------
 
 
 #: the candidates for every valve, in the order the report lists them: the generic ones (delays,

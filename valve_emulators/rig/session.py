@@ -67,8 +67,6 @@ class RigSession:
         #: False: the rig has no CAN bus (ROS topics only; no ECU, no :meth:`wait_live`)
         self.can = rig.can_bridge.enabled
         self.supervisor: Supervisor | None = None
-        #: the node processes of the last :meth:`stop` (their exit codes, logs)
-        self.supervisor_children: list[Any] = []
         self.host: Any = None
         self.bridge_thread: Any = None
         #: the ``/diagnostics`` listener (:class:`~.status.DiagnosticsMonitor`) while started (``monitor=True``)
@@ -165,7 +163,6 @@ class RigSession:
             self.host = None
         if self.supervisor is not None:
             self.supervisor.stop()
-            self.supervisor_children = list(self.supervisor.children)
             self.supervisor = None
 
     def __enter__(self) -> RigSession:

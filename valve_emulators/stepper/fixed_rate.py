@@ -107,9 +107,8 @@ class FixedRateStepper:
         self._ctl[_t.CTL_NEWTON_MAXIT] = newton_maxit
         self._ctl[_t.CTL_H_MAX] = min(self.dt, model.max_substep) if model.max_substep > 0 else self.dt
         self._stats = np.zeros(_t.ST_SIZE, dtype=np.int64)
-        #: the solver's arrays in one (:class:`~.trbdf2.Workspace`); the attributes below are the same arrays
+        #: the solver's arrays in one (:class:`~.trbdf2.Workspace`: ``_ctl``, ``_atol``, ``_xscale``, ``_stats`` too)
         self._ws = _t.new_workspace(self._ctl, self._atol, self._xscale, self._stats)
-        self._jac, self._lu, self._piv, self._work = self._ws.jac, self._ws.lu, self._ws.piv, self._ws.work
         self._y = np.zeros(len(model.outputs))
         # the real-time loop's record of the ticks it ran last (for a replay: realtime.py); rows x, u, ctl,
         # the Jacobian, its LU factors, the pivots, the solver's work rows
@@ -159,7 +158,7 @@ class FixedRateStepper:
         from .sparsity import column_groups
 
         groups, rows = column_groups(self.model, self._k.rhs, self._p)
-        self._work[_t.GROUP_ROW:] = rows
+        self._ws.work[_t.GROUP_ROW:] = rows
         self._ctl[_t.CTL_NGROUPS] = groups
         self._ctl[_t.CTL_JAC_COUNT] = 0.0
         self._grouped = True

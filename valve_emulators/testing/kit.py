@@ -681,10 +681,10 @@ def _sleep_until(t: float) -> None:
 
 
 # -- starting ----------------------------------------------------------------------------------
-def _stop_session(session: Any) -> None:
-    """Stop the rig's nodes; a node process that did not end cleanly on SIGINT is an error (with its log)."""
+def _stop_session(session: Any, children: Sequence[Child]) -> None:
+    """Stop the rig's nodes; a node process (``children``) that did not end cleanly on SIGINT is an error."""
     session.stop()
-    for child in session.supervisor_children:
+    for child in children:
         if child.last_exit not in (0, -2):
             raise RuntimeError(f"{child.log_path or child.name} exited with {child.last_exit}:\n"
                                f"{child.output()[-2000:]}")
@@ -762,8 +762,10 @@ def start_rig(rig: RigSpec | str | Path, *, in_process: bool = True, log_dir: st
         logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="valve_emulators_"))
         topics = RigSpec(spec.name, spec.path, spec.valves, BridgeSpec(), spec.supervisor, domain)
         session = RigSession(topics, logs, host="one_process" if in_process else "processes", monitor=False)
-        closers.append(lambda: _stop_session(session))
+        children: list[Child] = []  # the node processes (none in this process)
+        closers.append(lambda: _stop_session(session, children))
         session.start()
+        children += [c for c in (session.child(inst.namespace) for inst in spec.valves) if c is not None]
         probe = Probe(f"valve_emulators_probe_{os.getpid()}")
         closers.insert(0, probe.close)  # the probe leaves before the nodes stop
         for inst in spec.valves:

@@ -105,11 +105,6 @@ class Valve:
         return config_dir() / f"{self.name}.yaml"
 
     # -- the node ------------------------------------------------------------------------
-    @property
-    def node_executable(self) -> str:
-        """The console script of the valve's node (``ros2 run valve_emulators <it>``)."""
-        return f"{self.name}_node"
-
     def node_main(self, argv: list[str] | None = None) -> int:
         """Console-script body of the valve's node."""
         from ..nodes.valve_node import main
