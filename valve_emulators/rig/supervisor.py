@@ -242,7 +242,7 @@ class Supervisor:
     def stop(self) -> None:
         """SIGINT, then SIGTERM, then SIGKILL; then clean DDS shared memory."""
         timeout = self.rig.supervisor.stop_timeout_s
-        live = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
+        live = [c for c in self.children if c.running()]
         for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
             for c in live:
                 try:
@@ -251,7 +251,7 @@ class Supervisor:
                     pass
             deadline = time.monotonic() + wait
             while live and time.monotonic() < deadline:
-                live = [c for c in live if c.proc.poll() is None]
+                live = [c for c in live if c.running()]
                 time.sleep(0.05)
             if not live:
                 break
@@ -271,7 +271,7 @@ class Supervisor:
         raise KeyError(name)
 
     def alive(self) -> list[Child]:
-        return [c for c in self.children if c.proc is not None and c.proc.poll() is None]
+        return [c for c in self.children if c.running()]
 
 
 def clean_shared_memory() -> None:
