@@ -40,7 +40,7 @@ def main() -> None:
     ap.add_argument("--move", action="append", default=[], metavar="NAME=VALUE",
                     help="truth: a declared uncertain parameter moved to VALUE (repeatable)")
     ap.add_argument("--no-calibrate", action="store_true", help="diagnose without the calibration step")
-    ap.add_argument("--calibration-set", default="declared", choices=("declared", "identifiable"),
+    ap.add_argument("--calibration-set", default="declared", choices=("declared", "identifiable", "prior"),
                     help="parameters calibration fits (as `gap --calibration-set`)")
     args = ap.parse_args()
 
@@ -77,9 +77,15 @@ def main() -> None:
     t = diag.timing_
     print(f"history {diag.problem_.history}; calibration {diag.calibration_.status} "
           f"({diag.calibration_.to_dict()['evaluations']} evaluations, {t['calibration_s']:.1f} s, "
-          f"parameters {', '.join(diag.calibration_.values or diag.calibration_.shipped) or '-'}); "
-          f"baseline {t['baseline_s']:.1f} s, localisation {t['localization_s']:.1f} s, fits {t['fit_s']:.1f} s; "
+          f"parameters {_names(diag.calibration_.values or diag.calibration_.shipped)}); "
+          f"baseline {t['baseline_s']:.1f} s, localisation {t['localization_s']:.1f} s, fits {t['fit_s']:.1f} s "
+          f"(of them joint fits {t['joint_s']:.1f} s); "
           f"load average {os.getloadavg()[0]:.1f}")
+
+
+def _names(values: dict) -> str:
+    names = list(values)
+    return ", ".join(names) if len(names) <= 6 else f"{len(names)}: {', '.join(names[:4])}, ..."
 
 
 if __name__ == "__main__":

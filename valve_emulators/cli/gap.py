@@ -40,10 +40,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-pairs", action="store_true", help="do not try pairs of effects")
     p.add_argument("--no-calibrate", action="store_true",
                    help="do not calibrate the model's uncertain parameters before fitting effects")
-    p.add_argument("--calibration-set", default="declared", choices=("declared", "identifiable"),
+    p.add_argument("--calibration-set", default="declared", choices=("declared", "identifiable", "prior"),
                    help="parameters calibration fits: declared = the model's uncertain declarations (default); "
                    "identifiable = chosen on the training data by their sensitivity from every physical parameter "
-                   "with a plausible range (also benchmark --perturbed)")
+                   "with a plausible range; prior = every such parameter at once, each with a prior on its "
+                   "value (also benchmark --perturbed)")
     p.add_argument("--history", default="auto", choices=("auto", "rest", "from_below", "from_above", "from_full"),
                    help="state the traces start from: auto = chosen on the training data (default); rest = settled "
                    "at the first row")
@@ -165,9 +166,11 @@ def _benchmark(args: argparse.Namespace) -> int:
         print()
         print(pres.table())
         return _write_benchmark_json(pres, args.json)
-    res = benchmark.run(valves, n_cases, args.seed, n_jobs=max(1, args.jobs), outside=max(0, args.outside), log=log)
+    res = benchmark.run(valves, n_cases, args.seed, n_jobs=max(1, args.jobs), outside=max(0, args.outside), log=log,
+                        calibration_set=args.calibration_set)
     print(f"valve-emulators gap benchmark {' '.join('--valve ' + v for v in valves)} --cases {n_cases} "
-          f"--seed {args.seed}" + (f" --outside {args.outside}" if args.outside else ""))
+          f"--seed {args.seed}" + (f" --outside {args.outside}" if args.outside else "")
+          + (f" --calibration-set {args.calibration_set}" if args.calibration_set != "declared" else ""))
     print()
     print(res.table())
     return _write_benchmark_json(res, args.json)

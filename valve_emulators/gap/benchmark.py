@@ -298,10 +298,12 @@ def predicted_label(verdict: dict) -> str:
     return "+".join(eff) if isinstance(eff, list) else str(eff)
 
 
-def run_case(case: Case, *, n_jobs: int = 2, fit_budget_s: float = 8.0) -> CaseResult:
+def run_case(case: Case, *, n_jobs: int = 2, fit_budget_s: float = 8.0,
+             calibration_set: str = "declared") -> CaseResult:
     model = create(case.valve)
     t0 = time.perf_counter()
-    diag = Diagnosis(model, n_jobs=n_jobs, fit_budget_s=fit_budget_s).fit(case.train, case.heldout)
+    diag = Diagnosis(model, n_jobs=n_jobs, fit_budget_s=fit_budget_s,
+                     calibration_set=calibration_set).fit(case.train, case.heldout)
     v = diag.verdict_.to_dict()
     pred = predicted_label(v)
     truth = case.truth.label
@@ -403,7 +405,8 @@ class BenchmarkResult:
 
 
 def run(valves: Sequence[str] | None = None, n_cases: int = 12, seed: int = 0, *, n_jobs: int = 2,
-        outside: int = 0, log: Callable[[str], None] | None = None) -> BenchmarkResult:
+        outside: int = 0, log: Callable[[str], None] | None = None,
+        calibration_set: str = "declared") -> BenchmarkResult:
     """Run the benchmark (``valve-emulators gap benchmark``)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     results = []
@@ -416,7 +419,7 @@ def run(valves: Sequence[str] | None = None, n_cases: int = 12, seed: int = 0, *
                 eff = truths[i % len(truths)]
                 batch.append(make_case(model, 1000 + i, eff, np.random.default_rng([seed, 1000 + i]), outside=True))
         for case in batch:
-            r = run_case(case, n_jobs=n_jobs)
+            r = run_case(case, n_jobs=n_jobs, calibration_set=calibration_set)
             results.append(r)
             vals = ", ".join(f"{k}={v:.3g}" for k, v in case.truth.values.items())
             red = f"{r.heldout_reduction:.0%}" if r.heldout_reduction is not None else "-"

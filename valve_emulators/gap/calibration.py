@@ -48,12 +48,23 @@ valve's metering discharge coefficient is a pure flow gain, cosine 1.000 with
 stated uncertainties, and calibration alone, effect alone and both compete
 for them on held-out data as with the declared set. Those parameters are calibrated as above. None qualifies:
 the declared set.
+
+``"prior"`` (opt-in): the whole pool at once, each value with a Gaussian prior
+around its shipped value (:data:`PRIOR_SD` of its log for an undeclared
+parameter, :data:`DECLARED_PRIOR_SD` of its range for a declared one), fitted
+as a maximum a posteriori estimate (:class:`PriorSolver`); the BIC penalty
+counts its effective parameters and the score subtracts the prior cost.
+The best singles (and then the pair of the best two) are also fitted
+*jointly* with the whole pool (:func:`fit_jointly`), so parameter error and
+missing physics compete on one footing (docs/gap.md, "Every parameter at once,
+with a prior").
 """
 
 from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Collection, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -62,14 +73,35 @@ from typing import Any
 import numpy as np
 
 from ..models.base import UncertainParameter, ValveModel
+from ..params import ParameterError
 from .baseline import GapSummary, Problem, effective_samples
 from .effects import Effect, EffectParameter, ParameterEffect, catalogue
-from .fitting import Candidate, Evaluator, Fit, fit_candidate, neutral_z
+from .fitting import NEUTRAL_TOL, Candidate, Evaluator, Fit, fit_candidate, neutral_z
 
 #: least held-out excess-gap reduction for a calibration to be used
 MIN_GAIN = 0.05
-#: which parameters are calibrated: the model's declarations (default) or chosen on the data
-CALIBRATION_SETS = ("declared", "identifiable")
+#: which parameters are calibrated: the model's declarations (default), chosen on the data, or all with a prior
+CALIBRATION_SETS = ("declared", "identifiable", "prior")
+#: ``"prior"``: prior standard deviation of an undeclared parameter's error, in natural log (10 %: a
+#: nominal value read off a drawing or a data sheet; the perturbed benchmark draws 5-15 %)
+PRIOR_SD = 0.10
+#: ``"prior"``: prior standard deviation of a declared parameter, in units of its normalised range
+#: (its bounds are the paper's stated uncertainty: a weak prior inside them)
+DECLARED_PRIOR_SD = 0.5
+#: ``"prior"``: most Jacobians of the prior-weighted fit (each ``pool + 1`` replays of the fit windows);
+#: measured on the perturbed benchmark, 6-14 until :data:`PRIOR_TOL`; at 8 the calibration alone stopped short
+#: (servo case 0 of seed 2026: 98 % closed) and an effect fitted jointly after it won by finishing the fit
+PRIOR_ITERATIONS = 20
+#: ``"prior"``: most Jacobians of a joint fit (:func:`fit_jointly`; it starts at the converged calibration)
+JOINT_ITERATIONS = 4
+#: ``"prior"``: normalised forward-difference steps of its Jacobian, tried in turn until a fit moves. 1 % of a
+#: pool parameter's normalised range (~0.4 % of its value) first; the EHPV's training cost is rough at that
+#: step (its changes with a 0.005 and a 0.01 step of a weak parameter differ in sign, ~5e3 of 7e6) and from
+#: that Jacobian no trust-region step was accepted (perturbed case 0 of seed 2026: calibration rejected,
+#: 0 %); at 5 %: 94 %. 5 % throughout cost the brake valve (case 5: 95 % -> 52 % closed), hence in turn
+PRIOR_STEPS = (0.01, 0.05)
+#: ``"prior"``: relative tolerance (cost and step) at which its fit stops
+PRIOR_TOL = 1e-4
 #: an undeclared pool parameter is calibrated within shipped / SPAN .. shipped * SPAN (and its plausible range)
 POOL_SPAN = 1.5
 #: relative step of the sensitivity's forward differences
@@ -130,10 +162,15 @@ class CalibrationResult:
     def accepted(self) -> bool:
         return self.status == "accepted"
 
+    #: effective number of fitted parameters of a prior-weighted calibration (:class:`PriorSolver`)
+    dof: float | None = None
+    #: its prior cost ``|(z - z0) / sd|^2`` (-2 log prior density, in the score's units; 0 without a prior)
+    prior_cost: float = 0.0
+
     @property
-    def n_params(self) -> int:
-        """Number of calibrated parameters (counted in the BIC penalty)."""
-        return len(self.declared)
+    def n_params(self) -> float:
+        """Number of calibrated parameters counted in the BIC penalty (the effective number with a prior)."""
+        return len(self.declared) if self.dof is None else self.dof
 
     def at_bounds(self, tolerance: float = 0.01) -> list[str]:
         """Calibrated parameters within ``tolerance`` of their (normalised) range from a bound."""
@@ -213,18 +250,7 @@ def calibration_pool(model: ValveModel) -> list[UncertainParameter]:
 
 def _whitened_residual(ev: Evaluator, z: np.ndarray) -> np.ndarray:
     """:meth:`Evaluator.residual` with every signal divided by its noise floor (in range units)."""
-    values = ev.values(z)
-    model = ev.model_for(values)
-    pb = ev.problem
-    parts = []
-    for w in ev.windows:
-        y = ev.outputs(values, w.rec, w.run_start, w.score_stop, model=model)
-        d = pb.residuals(pb.train[w.block], y, start=w.run_start, stop=w.score_stop)
-        for s_ in pb.signals:
-            r = d[s_][max(0, w.score_start - max(pb.train[w.block].start, w.run_start)):]
-            scale = max(pb.noise[s_] / pb.ranges[s_], 1e-9)
-            parts.append(np.where(np.isfinite(r), r, 0.0) / scale)
-    return np.concatenate(parts) if parts else np.zeros(1)
+    return ev.residual(z, whiten=True)
 
 
 def effect_columns(problem: Problem, ev: Evaluator, r0: np.ndarray,
@@ -411,12 +437,173 @@ def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIR
     return params, sel
 
 
+class PriorSolver:
+    """Maximum a posteriori fit of every pool parameter (``calibration_set="prior"``).
+
+    Minimises ``c |r(z)|^2 + |(z - z0) / sd|^2`` over the normalised parameters ``z`` in
+    [0, 1]: ``r`` the training residual on the fit windows in units of each signal's noise floor
+    (:meth:`Evaluator.residual` ``whiten=True``), ``c = n_eff / n`` for its correlation (the
+    effective sample count of the shipped model's residual,
+    :func:`~valve_emulators.gap.baseline.effective_samples`), ``z0`` the shipped values and ``sd``
+    the prior standard deviation of each parameter (:data:`PRIOR_SD` of its log for an undeclared
+    one, :data:`DECLARED_PRIOR_SD` of its range for a declared one): Gaussian errors of the data
+    and of the nominal values, i.e. Tikhonov-regularised nonlinear least squares (Kaipio &
+    Somersalo 2005, sec. 3.3; Tarantola 2005, sec. 3.2). Bounded trust-region least squares
+    (``scipy.optimize.least_squares``, TRF) with at most :data:`PRIOR_ITERATIONS` Jacobians, each
+    a forward difference per parameter computed ``n_jobs`` at a time (the stepper releases the
+    GIL). A direction the data do not pin stays at its shipped value instead of wandering, so all
+    parameters can be fitted at once where an unregularised fit of more than a few is degenerate.
+
+    After the call: ``dof`` the effective number of fitted parameters, ``tr(H_d (H_d + P)^-1)``
+    (``H_d`` the data's Gauss-Newton Hessian, ``P`` the prior's; Hastie, Tibshirani & Friedman
+    2009, eq. 3.50), counted in the BIC penalty in place of the pool size; ``sd`` each parameter's
+    posterior standard deviation (value units); ``iterations``, ``evaluations``.
+    """
+
+    def __init__(self, z0: np.ndarray, sd: np.ndarray, n_jobs: int = 2, iterations: int | None = None) -> None:
+        self.z0 = np.asarray(z0, float)
+        self.max_iterations = PRIOR_ITERATIONS if iterations is None else iterations
+        self.sd_z = np.asarray(sd, float)
+        self.n_jobs = max(1, n_jobs)
+        self.dof = float(len(z0))
+        self.sd: np.ndarray = np.full(len(z0), np.nan)
+        self.iterations = 0
+        self.evaluations = 0
+        self.step = PRIOR_STEPS[0]
+        self.cost: dict[str, float] = {}
+
+    def __call__(self, ev: Evaluator, z_start: np.ndarray) -> tuple[np.ndarray, None]:
+        from scipy.optimize import least_squares
+
+        r0 = ev.residual(self.z0, whiten=True)
+        n_eff = effective_samples(r0 / max(float(np.std(r0)), 1e-300))
+        root_c = math.sqrt(min(n_eff / max(r0.size, 1), 1.0))
+        cache: dict[bytes, np.ndarray] = {}
+        refused = float(np.sqrt(np.dot(r0, r0))) * root_c * 1e3 / math.sqrt(max(r0.size, 1)) + 1e6
+
+        def data(z: np.ndarray) -> np.ndarray | None:
+            try:
+                return root_c * ev.residual(z, whiten=True)
+            except ParameterError:  # a combination the model refuses (validate: a seat inside its poppet)
+                return None
+
+        def fun(z: np.ndarray) -> np.ndarray:
+            key = np.asarray(z, float).tobytes()
+            if key not in cache:
+                cache.clear()
+                d = data(z)
+                # refused: a residual far above any reachable one, so the trust region steps back
+                cache[key] = np.concatenate([np.full(r0.size, refused) if d is None else d, (z - self.z0) / self.sd_z])
+            return cache[key]
+
+        def jac(z: np.ndarray) -> np.ndarray:
+            f0 = fun(z)
+
+            def column(j: int) -> np.ndarray:
+                first = self.step if z[j] + self.step <= 1.0 else -self.step
+                for h in (first, -first):
+                    zz = z.copy()
+                    zz[j] = min(max(zz[j] + h, 0.0), 1.0)
+                    d = data(zz)
+                    if d is not None and zz[j] != z[j]:
+                        return (np.concatenate([d, (zz - self.z0) / self.sd_z]) - f0) / (zz[j] - z[j])
+                return np.zeros(f0.size)  # refused both ways: this parameter does not move in this step
+
+            with ThreadPoolExecutor(max_workers=self.n_jobs) as pool_x:
+                return np.column_stack(list(pool_x.map(column, range(len(z)))))
+
+        x0 = np.clip(z_start, 0.0, 1.0)
+        for self.step in PRIOR_STEPS:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                res = least_squares(fun, x0, jac=jac, bounds=(0.0, 1.0), method="trf",
+                                    max_nfev=self.max_iterations, xtol=PRIOR_TOL, ftol=PRIOR_TOL)
+            if np.any(res.x != x0):  # a step was accepted: this Jacobian is good enough
+                break
+        k = len(self.z0)
+        m = res.fun.size - k
+        jd = res.jac[:m]
+        h_d = jd.T @ jd
+        cov = np.linalg.pinv(h_d + np.diag(1.0 / self.sd_z ** 2))
+        self.dof = float(np.trace(h_d @ cov))
+        self.sd = np.sqrt(np.clip(np.diag(cov), 0.0, None)) * np.abs(ev.dvalue_dz(res.x))
+        self.iterations = int(res.njev or 0)
+        self.evaluations = ev.evaluations
+        f = res.fun
+        self.cost = {"data": float(np.dot(f[:m], f[:m])), "prior": float(np.dot(f[m:], f[m:])),
+                     "start": float(np.dot(fun(self.z0), fun(self.z0)))}
+        return res.x, None
+
+
+def prior_sd(cal: Calibration, params: Sequence[UncertainParameter], model: ValveModel) -> np.ndarray:
+    """Each parameter's prior standard deviation in its normalised coordinate (:class:`PriorSolver`)."""
+    declared = {p.name for p in model.uncertain}
+    out = np.empty(len(params))
+    for j, (p, q) in enumerate(zip(cal.parameters, params)):
+        if q.name in declared:
+            out[j] = DECLARED_PRIOR_SD
+        elif q.log:
+            out[j] = PRIOR_SD / math.log(q.upper / q.lower)
+        else:
+            out[j] = PRIOR_SD * abs(p.neutral) / (q.upper - q.lower)
+    return out
+
+
+#: ``"prior"``: prior standard deviation (normalised units) of a smooth effect parameter in a joint fit: flat
+JOINT_EFFECT_SD = 1.0e3
+#: ... of a rough one (a quantisation step): it keeps its single-effect value
+JOINT_PINNED_SD = 1.0e-6
+
+
+def fit_jointly(problem: Problem, effects: Sequence[Effect], starts: Sequence[dict[str, float]],
+                calibration: CalibrationResult, *, fit_budget_s: float = 8.0, seed: int = 0, n_jobs: int = 2) -> Fit:
+    """``effects`` (one or a pair) fitted together with every pool parameter (``calibration_set="prior"``).
+
+    One :class:`PriorSolver` run over the pool (its prior) and the effects' parameters (flat, or
+    pinned at their ``starts`` for a rough effect), started from the calibration's values (the shipped
+    ones when it failed) and ``starts`` (the effects' own fits). Parameter error and missing physics
+    are then fitted on one footing: a parameter that can mimic part of an effect takes only what its
+    prior allows, and an effect that the calibration alone could not reach (a large sensor offset
+    under which the calibration was rejected) is fitted with the calibration beside it. Returns the
+    effects' :class:`~valve_emulators.gap.fitting.Fit` (its candidate the effects alone;
+    ``calibration_values``, ``prior_cost`` and ``dof`` of the joint fit attached; scored by the caller).
+    """
+    model = problem.model
+    params = calibration_pool(model)
+    cal = Calibration(model, params)
+    cand = Candidate((cal, *effects))
+    probe = Evaluator(problem, cand, fit_budget_s=fit_budget_s)
+    z_prior = probe.z_of([cal.shipped(), *starts])
+    sd = np.concatenate([prior_sd(cal, params, model)]
+                        + [np.full(len(e.parameters), JOINT_EFFECT_SD if e.smooth else JOINT_PINNED_SD)
+                           for e in effects])
+    solver = PriorSolver(z_prior, sd, n_jobs=n_jobs, iterations=JOINT_ITERATIONS)
+    cal_start = {**cal.shipped(), **(calibration.values or {})}
+    fit = fit_candidate(problem, cand, fit_budget_s=fit_budget_s, seed=seed, start=[cal_start, *starts],
+                        solver=solver)
+    k = len(params)
+    if fit.status == "fitted":
+        fit.calibration_values = dict(fit.values[0])
+        fit.values = fit.values[1:]
+        sd_e = iter(solver.sd[k:])
+        fit.uncertainty = [{p.name: float(next(sd_e)) for p in e.parameters} for e in effects]
+        fit.prior_cost = solver.cost["prior"]
+        fit.dof = solver.dof
+        if fit.z is not None:
+            fit.z = fit.z[k:]
+            fit.at_neutral = bool(fit.z.size) and bool(np.all(np.abs(fit.z - neutral_z(probe)[k:]) <= NEUTRAL_TOL))
+    fit.candidate = Candidate(tuple(effects))
+    fit.fitted_on = "jointly"
+    return fit
+
+
 def calibrate(problem: Problem, shipped_heldout: GapSummary, n_eff: float, *, fit_budget_s: float = 8.0,
               seed: int = 0, calibration_set: str = "declared", n_jobs: int = 2) -> CalibrationResult:
     """Fit ``problem.model``'s uncertain parameters on the training data and judge them on held-out data.
 
     ``calibration_set``: ``"identifiable"`` chooses them with :func:`identify` (the declared ones
-    when no direction qualifies), ``"declared"`` takes ``ValveModel.uncertain``.
+    when no direction qualifies), ``"declared"`` takes ``ValveModel.uncertain``, ``"prior"`` fits
+    the whole :func:`calibration_pool` at once with a prior on every value (:class:`PriorSolver`).
     """
     from .verdict import reduction, score
 
@@ -432,6 +619,9 @@ def calibrate(problem: Problem, shipped_heldout: GapSummary, n_eff: float, *, fi
             params, selection = [], {"set": "identifiable", "reason": f"{type(exc).__name__}: {exc}"}
         if not params:
             selection["fallback"] = "declared"
+    elif calibration_set == "prior":
+        params = calibration_pool(model)
+        selection = {"set": "prior", "pool": len(params), "prior_sd": PRIOR_SD, "declared_prior_sd": DECLARED_PRIOR_SD}
     if not params:
         params = list(model.uncertain)
     if not params:
@@ -440,16 +630,31 @@ def calibrate(problem: Problem, shipped_heldout: GapSummary, n_eff: float, *, fi
     cal = Calibration(model, params)
     declared = [p.describe() for p in cal.declared]
     shipped = cal.shipped()
-    fit = fit_candidate(problem, Candidate((cal,)), fit_budget_s=fit_budget_s, seed=seed, start=[shipped])
+    solver = None
+    if calibration_set == "prior":
+        probe = Evaluator(problem, Candidate((cal,)), fit_budget_s=fit_budget_s)
+        solver = PriorSolver(probe.z_of([shipped]), prior_sd(cal, params, model), n_jobs=n_jobs)
+    fit = fit_candidate(problem, Candidate((cal,)), fit_budget_s=fit_budget_s, seed=seed, start=[shipped],
+                        solver=solver)
     out = CalibrationResult("failed", fit.message, declared, shipped, fit=fit, selection=selection)
     if fit.status != "fitted" or fit.heldout is None:
         return out
     out.values = dict(fit.values[0])
     out.uncertainty = dict(fit.uncertainty[0]) if fit.uncertainty else {}
+    if solver is not None:
+        out.dof = solver.dof
+        out.prior_cost = solver.cost["prior"]
+        out.uncertainty = {p.name: float(v) for p, v in zip(cal.parameters, solver.sd)}
+        selection.update(dof=round(solver.dof, 2), iterations=solver.iterations, step=solver.step, cost=solver.cost)
     red, _raw = reduction(shipped_heldout, fit.heldout)
     out.heldout_reduction = red
-    out.score = score(shipped_heldout, fit.heldout, len(cal.parameters), n_eff)
-    moved = ", ".join(f"{k} {shipped[k]:.4g} -> {v:.4g}" for k, v in out.values.items())
+    out.score = score(shipped_heldout, fit.heldout, out.n_params, n_eff) - out.prior_cost
+    if solver is not None:  # only the parameters that moved beyond a tenth of their prior are worth reading
+        shown = {k: v for k, v, z, z0, sd in zip(out.values, out.values.values(), fit.z, solver.z0, solver.sd_z)
+                 if abs(z - z0) > 0.1 * sd}
+    else:
+        shown = out.values
+    moved = ", ".join(f"{k} {shipped[k]:.4g} -> {v:.4g}" for k, v in shown.items())
     if red is not None and red >= MIN_GAIN and out.score > 0.0 and math.isfinite(out.score):
         out.status = "accepted"
         out.reason = (f"calibration ({moved}) removes {red:.0%} of the shipped model's held-out excess gap "
@@ -463,5 +668,6 @@ def calibrate(problem: Problem, shipped_heldout: GapSummary, n_eff: float, *, fi
     return out
 
 
-__all__ = ["CALIBRATION_SETS", "Calibration", "CalibrationResult", "MIMIC_COSINE", "MIN_GAIN", "calibrate",
-           "calibration_pool", "effect_columns", "effect_targets", "identify", "mimicry"]
+__all__ = ["CALIBRATION_SETS", "Calibration", "CalibrationResult", "MIMIC_COSINE", "MIN_GAIN", "PriorSolver",
+           "calibrate", "fit_jointly", "calibration_pool", "effect_columns", "effect_targets", "identify", "mimicry",
+           "prior_sd"]

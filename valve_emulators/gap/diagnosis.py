@@ -28,7 +28,7 @@ import numpy as np
 from ..models.base import ValveModel
 from ..stepper import kernels_for
 from .baseline import GapSummary, Problem, effective_samples, localise
-from .calibration import CalibrationResult, calibrate
+from .calibration import CalibrationResult, calibrate, fit_jointly
 from .data import Block, Recording, split, whole
 from .effects import Effect, catalogue
 from .fitting import Candidate, Evaluator, Fit, Progress, fit_all
@@ -38,6 +38,8 @@ from .verdict import PAIR_TRIGGER, Verdict, decide, rank, reduction, score, sign
 SCHEMA = "valve_emulators.gap/2"
 #: singles whose best pairs are tried
 PAIR_POOL = 3
+#: singles fitted jointly with every calibrated parameter (``calibration_set="prior"``)
+JOINT_POOL = 3
 
 
 class Diagnosis:
@@ -178,12 +180,18 @@ class Diagnosis:
         # parameter error and missing physics together: the singles refitted on the calibrated model
         if self.calibrated_problem_ is not None:
             fits = fits + self._fit_on_calibrated(fits)
+        # ... and, with a prior on every parameter, the best singles fitted jointly with the calibration
+        t_joint = time.perf_counter()
+        if self.calibration_set == "prior" and self.calibration_.fit is not None:
+            fits = fits + self._fit_jointly(fits)
+        t_joint_end = time.perf_counter()
         self.candidates_ = rank(fits)
         self.verdict_: Verdict = decide(self.baseline_["all"], self.candidates_,
                                         shipped_heldout=self.baseline_["heldout"], calibration=self.calibration_)
         t_end = time.perf_counter()
         self.timing_ = {"total_s": t_end - t_start, "baseline_s": t_base - t_start,
                         "localization_s": t_cal - t_base, "calibration_s": t_cal_end - t_cal, "fit_s": t_end - t_fit,
+                        "joint_s": t_joint_end - t_joint,
                         "n_jobs": self.n_jobs, "candidates": len(fits)}
         return self
 
@@ -226,6 +234,8 @@ class Diagnosis:
             f.score = score(before, f.heldout, f.candidate.n_params, n_eff)
             f.heldout_reduction_shipped = reduction(shipped, f.heldout)[0]
             f.score_shipped = score(shipped, f.heldout, f.candidate.n_params + k_cal, self.heldout_effective_samples_)
+            if calibrated:  # -2 log prior of the calibrated values (0 without a prior)
+                f.score_shipped -= self.calibration_.prior_cost
 
     def _fit_on_calibrated(self, fits: Sequence[Fit]) -> list[Fit]:
         """Every fitted single refitted on top of the calibrated model, started from its values.
@@ -244,6 +254,54 @@ class Diagnosis:
         bar.close()
         self._score(out, calibrated=True)
         return out
+
+    def _fit_jointly(self, fits: Sequence[Fit]) -> list[Fit]:
+        """The :data:`JOINT_POOL` best singles (any baseline) refitted with every pool parameter at once.
+
+        Then, when none of them removes :data:`~valve_emulators.gap.verdict.PAIR_TRIGGER` of what the
+        calibration alone leaves, the pair of the best two (started from their joint values). Scored
+        against the calibration alone (``score``, ``heldout_reduction``; the effects' share of the
+        effective parameters and of the prior cost) and against the shipped model (``score_shipped``:
+        every effective parameter counted and the prior cost subtracted, as for the calibration alone).
+        """
+        picked: list[Fit] = []
+        for f in rank(fits):
+            if (f.status == "fitted" and f.score is not None and len(f.candidate.effects) == 1
+                    and f.candidate.label not in {p.candidate.label for p in picked}):
+                picked.append(f)
+            if len(picked) == JOINT_POOL:
+                break
+        bar = Progress(len(picked) + 1, "jointly ", enabled=self.progress)
+        out = []
+        for f in picked:
+            out.append(self._joint(f.candidate.effects, f.values))
+            bar.step(f.candidate.label)
+        ok = sorted((f for f in out if f.status == "fitted" and f.score is not None), key=lambda f: -f.score)
+        if self.pairs and len(ok) >= 2 and (ok[0].heldout_reduction or 0.0) < PAIR_TRIGGER:
+            a, b = ok[0], ok[1]
+            ea, eb = a.candidate.effects[0], b.candidate.effects[0]
+            if not (type(ea).input_events is not Effect.input_events
+                    and type(eb).input_events is not Effect.input_events):
+                out.append(self._joint((ea, eb), a.values + b.values))
+        bar.close()
+        return out
+
+    def _joint(self, effects: Sequence[Effect], starts: Sequence[dict[str, float]]) -> Fit:
+        """One joint fit (:func:`~valve_emulators.gap.calibration.fit_jointly`), scored (see :meth:`_fit_jointly`)."""
+        cal = self.calibration_
+        f = fit_jointly(self.problem_, effects, starts, cal, fit_budget_s=self.fit_budget_s, seed=self.seed + 300,
+                        n_jobs=self.n_jobs)
+        if f.status != "fitted" or f.heldout is None or f.dof is None:
+            return f
+        shipped = self.baseline_["heldout"]
+        alone = cal.baseline["heldout"] if cal.accepted and cal.baseline else (cal.fit.heldout if cal.fit else None)
+        before = alone if alone is not None else shipped
+        n_eff = self.heldout_effective_samples_
+        f.heldout_reduction, f.heldout_reduction_raw = reduction(before, f.heldout)
+        f.score = score(before, f.heldout, max(f.dof - (cal.dof or 0.0), 0.0), n_eff) - (f.prior_cost - cal.prior_cost)
+        f.heldout_reduction_shipped = reduction(shipped, f.heldout)[0]
+        f.score_shipped = score(shipped, f.heldout, f.dof, n_eff) - f.prior_cost
+        return f
 
     def _fit_pairs(self, fits: Sequence[Fit]) -> list[Fit]:
         good = [f for f in rank(fits) if f.status == "fitted" and f.score is not None
@@ -292,6 +350,8 @@ class Diagnosis:
                 "heldout_reduction": f.heldout_reduction,
                 "heldout_reduction_raw": f.heldout_reduction_raw,
                 "fitted_on": f.fitted_on,
+                "calibration": ({"values": f.calibration_values, "prior_cost": f.prior_cost, "dof": f.dof}
+                                if f.fitted_on == "jointly" else None),
                 "at_neutral": f.at_neutral,
                 "heldout_reduction_shipped": f.heldout_reduction_shipped,
                 "score_shipped": f.score_shipped,

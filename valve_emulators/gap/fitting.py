@@ -101,8 +101,13 @@ class Fit:
     heldout_reduction: float | None = None
     heldout_reduction_raw: float | None = None
     score: float | None = None
-    #: "shipped": fitted on the shipped model; "calibrated": on top of the calibrated one
+    #: "shipped": fitted on the shipped model; "calibrated": on top of the calibrated one; "jointly": with
+    #: every calibrated parameter at once (:func:`~valve_emulators.gap.calibration.fit_jointly`)
     fitted_on: str = "shipped"
+    #: a joint fit's calibrated parameter values, prior cost (``|(z - z0) / sd|^2``) and effective parameter count
+    calibration_values: dict[str, float] | None = None
+    prior_cost: float = 0.0
+    dof: float | None = None
     #: against the shipped model's baseline (= the two above for a fit on the shipped model); the
     #: score then counts the calibrated parameters too, so hypotheses compare on one footing
     heldout_reduction_shipped: float | None = None
@@ -300,8 +305,8 @@ class Evaluator:
             return y[run_start:run_stop]
         return y
 
-    def residual(self, z: np.ndarray) -> np.ndarray:
-        """Normalised residuals on the fit windows, one vector."""
+    def residual(self, z: np.ndarray, *, whiten: bool = False) -> np.ndarray:
+        """Normalised residuals on the fit windows, one vector (``whiten``: each signal in units of its noise floor)."""
         values = self.values(z)
         model = self.model_for(values) if self.simulates else None
         parts = []
@@ -311,7 +316,8 @@ class Evaluator:
             d = pb.residuals(pb.train[w.block], y, start=w.run_start, stop=w.score_stop)
             for s in pb.signals:
                 r = d[s][max(0, w.score_start - max(pb.train[w.block].start, w.run_start)):]
-                parts.append(np.where(np.isfinite(r), r, 0.0))
+                r = np.where(np.isfinite(r), r, 0.0)
+                parts.append(r / max(pb.noise[s] / pb.ranges[s], WHITEN_FLOOR) if whiten else r)
         with self._lock:
             self.evaluations += 1
         return np.concatenate(parts) if parts else np.zeros(1)
@@ -458,9 +464,24 @@ def _fill(ev: Evaluator, partial: Sequence[dict[str, float]]) -> list[dict[str, 
     return [{**m, **p} for m, p in zip(mid, partial)]
 
 
+#: least noise floor (fraction of the output's range) a whitened residual is divided by: a quantised
+#: reading's floor estimates near 0 (its differences are mostly 0), and a residual divided by it would
+#: outweigh any prior (:class:`~valve_emulators.gap.calibration.PriorSolver`); 1e-4 = a tenth of the
+#: benchmarks' noise (0.1 % of the range)
+WHITEN_FLOOR = 1.0e-4
+
+#: a replacement for the local least-squares step from ``start``: ``(evaluator, z0) -> (z, jacobian or None)``
+Solver = Callable[["Evaluator", np.ndarray], tuple[np.ndarray, "np.ndarray | None"]]
+
+
 def fit_candidate(problem: Problem, candidate: Candidate, *, fit_budget_s: float = 8.0, seed: int = 0,
-                  start: Sequence[dict[str, float]] | None = None) -> Fit:
-    """Fit ``candidate`` on the training data (module docstring), then replay all data."""
+                  start: Sequence[dict[str, float]] | None = None, solver: Solver | None = None) -> Fit:
+    """Fit ``candidate`` on the training data (module docstring), then replay all data.
+
+    ``solver`` (with ``start``) replaces the bounded least-squares run from ``start``
+    (calibration's prior-weighted fit, :mod:`~valve_emulators.gap.calibration`); a solver that
+    returns no Jacobian leaves the uncertainty to its caller.
+    """
     t_wall = time.perf_counter()
     fit = Fit(candidate)
     try:
@@ -473,7 +494,9 @@ def fit_candidate(problem: Problem, candidate: Candidate, *, fit_budget_s: float
         elif start is not None:
             z0 = ev.z_of(start)
             free = [i for i, (ei, *_rest) in enumerate(ev.spec) if candidate.effects[ei].smooth]
-            if len(free) == ev.k:
+            if solver is not None:
+                z, jac = solver(ev, z0)
+            elif len(free) == ev.k:
                 z, _, jac = _least_squares(ev, z0, max_nfev=12 * ev.k)
             else:  # a step-like parameter stays at its single-effect value
                 fixed = z0.copy()

@@ -205,6 +205,15 @@ def write_report(diag: Diagnosis, directory: str | Path) -> list[Path]:
         lines += [f"Parameters chosen by their sensitivity ({sel.get('pool', 0)} in the pool, "
                   f"{sel.get('replays', 0)} replays of {sel.get('window_s', 0):g} s): {sel.get('reason', '')}"
                   + ("; the declared set is used instead." if sel.get("fallback") else "."), ""]
+    if sel.get("set") == "prior":
+        cost = sel.get("cost") or {}
+        lines += [f"Every parameter of the pool ({sel.get('pool', 0)}) fitted at once, each with a Gaussian prior "
+                  f"around its shipped value (sd {_pct(sel.get('prior_sd'))} of an undeclared value, "
+                  f"{sel.get('declared_prior_sd', 0):g} of a declared one's range): {_num(sel.get('dof'), 3)} "
+                  f"effective parameters, {sel.get('iterations', 0)} Jacobians; training cost "
+                  f"{_num(cost.get('start'), 3)} -> data {_num(cost.get('data'), 3)} + prior "
+                  f"{_num(cost.get('prior'), 3)}. Effects are also fitted jointly with the whole pool "
+                  "(candidates `fitted_on: jointly`).", ""]
     if cal["parameters"]:
         lines += ["| parameter | unit | bounds | shipped | fitted | 1 sigma | source |",
                   "|---|---|---|---|---|---|---|"]

@@ -199,6 +199,7 @@ def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSum
     ok = [f for f in fits if f.status == "fitted" and f.score is not None and f.heldout_reduction is not None]
     shipped = [f for f in ok if f.fitted_on == "shipped"]
     on_cal = [f for f in ok if f.fitted_on == "calibrated"]
+    joint = [f for f in ok if f.fitted_on == "jointly"]
     nearest = None
     if ok:
         by_red = max(ok, key=lambda f: f.heldout_reduction_shipped if f.heldout_reduction_shipped is not None
@@ -222,6 +223,9 @@ def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSum
         options.append((top_a.score_shipped if top_a.score_shipped is not None else top_a.score, "effect"))
     if top_b is not None and top_b.score_shipped is not None:
         options.append((top_b.score_shipped, "both"))
+    top_c, good_c = _best(joint)
+    if top_c is not None and top_c.score_shipped is not None:
+        options.append((top_c.score_shipped, "joint"))
     param_red = calibration.heldout_reduction if cal is not None else None
     if cal is not None and param_red is not None and param_red >= MIN_REDUCTION:
         options.append((cal.score, "parameters"))
@@ -244,16 +248,22 @@ def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSum
         return Verdict("parameter_error", nearest=nearest, heldout_reduction=param_red, calibrated=True,
                        confidence=conf, parameter_share=ps, missing_physics_share=ms, unexplained_share=us,
                        reason=f"parameter error, no missing physics: {calibration.reason}; {rest}")
-    top, good = (top_a, good_a) if kind == "effect" else (top_b, good_b)
+    top, good = {"effect": (top_a, good_a), "both": (top_b, good_b), "joint": (top_c, good_c)}[kind]
     rivals = [f for f in good if f is not top and set(f.candidate.ids) != set(top.candidate.ids)
               and f.heldout_reduction >= top.heldout_reduction - AMBIGUITY
               and not set(f.candidate.ids) >= set(top.candidate.ids)]
     conf = "high" if top.heldout_reduction >= HIGH_CONFIDENCE and not rivals else "low"
     effs = top.candidate.effects
     why_top = f"{top.label} removes {top.heldout_reduction:.0%} of the held-out excess gap (score {top.score:.1f})"
-    if kind == "both":
-        ps, ms, us = _shares(e0, e1, top.heldout.excess_gap)
-        why_top += (f" of the calibrated model; of the shipped model's, calibration (parameter error) closes "
+    if kind in ("both", "joint"):
+        e1_ = e1
+        if kind == "joint":  # the calibration alone's held-out excess gap, accepted or not
+            fit_c = getattr(calibration, "fit", None)
+            e1_ = e1 if cal is not None else (fit_c.heldout.excess_gap if fit_c is not None and fit_c.heldout
+                                              else e0)
+        ps, ms, us = _shares(e0, e1_, top.heldout.excess_gap)
+        how = "of the calibrated model" if kind == "both" else "of the calibration alone, fitted jointly with it"
+        why_top += (f" {how}; of the shipped model's, calibration (parameter error) closes "
                     f"{ps:.0%} and {top.label} (missing physics) {ms:.0%}")
     else:
         ps, ms, us = _shares(e0, e0, top.heldout.excess_gap)
@@ -264,7 +274,7 @@ def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSum
         params=_one_or_list(top.values), uncertainty=_one_or_list(top.uncertainty),
         heldout_reduction=top.heldout_reduction, confidence=conf,
         family=_one_or_list([e.family for e in effs]), nearest=nearest,
-        ambiguous_with=[f.label for f in rivals], calibrated=kind == "both", parameter_share=ps,
+        ambiguous_with=[f.label for f in rivals], calibrated=kind in ("both", "joint"), parameter_share=ps,
         missing_physics_share=ms, unexplained_share=us, heldout_reduction_shipped=top.heldout_reduction_shipped,
         reason=why_top)
 
