@@ -48,6 +48,13 @@ shipped model's significance still decides ``no_significant_gap``. Then:
   highest and removes :data:`MIN_REDUCTION` of the excess gap of the baseline
   it was fitted on.
 
+With ``calibration_set="prior"`` a fourth hypothesis competes: the best
+effect (or pair) fitted *jointly* with every pool parameter
+(:func:`~valve_emulators.gap.calibration.fit_jointly`, ``fitted_on ==
+"jointly"``), its reduction against the calibration alone (accepted or not),
+its ``score_shipped`` counting the effective parameters and subtracting the
+prior cost, as the calibration alone's score does.
+
 Every verdict splits the shipped model's held-out excess gap ``E0`` into
 ``parameter_share = (E0 - E1) / E0`` (closed by calibration, ``E1`` the
 calibrated baseline's), ``missing_physics_share = (E1 - E2) / E0`` (closed by
