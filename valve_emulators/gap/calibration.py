@@ -248,11 +248,6 @@ def calibration_pool(model: ValveModel) -> list[UncertainParameter]:
     return out
 
 
-def _whitened_residual(ev: Evaluator, z: np.ndarray) -> np.ndarray:
-    """:meth:`Evaluator.residual` with every signal divided by its noise floor (in range units)."""
-    return ev.residual(z, whiten=True)
-
-
 def effect_columns(problem: Problem, ev: Evaluator, r0: np.ndarray,
                    effects: Sequence[Effect] | None = None) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """Each applicable catalogue effect's sensitivity column on ``ev``'s fit windows.
@@ -286,8 +281,8 @@ def effect_columns(problem: Problem, ev: Evaluator, r0: np.ndarray,
                     skipped[bound.label] = "another state vector: no window can start from the baseline's state"
                     continue
                 ev_e.windows = ev.windows
-                ref = r0 if ev_e.simulates else _whitened_residual(ev_e, z_neutral)
-                col = _whitened_residual(ev_e, ev_e.z_of([vals])) - ref
+                ref = r0 if ev_e.simulates else ev_e.residual(z_neutral, whiten=True)
+                col = ev_e.residual(ev_e.z_of([vals]), whiten=True) - ref
             except Exception as exc:  # an effect the model refuses at that value: not compared
                 skipped[bound.label] = f"{type(exc).__name__}: {exc}"
                 continue
@@ -341,7 +336,7 @@ def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIR
     cal = Calibration(model, pool)
     ev = Evaluator(problem, Candidate((cal,)), fit_budget_s=budget_s)
     z0 = ev.z_of([cal.shipped()])
-    r0 = _whitened_residual(ev, z0)
+    r0 = ev.residual(z0, whiten=True)
     steps = np.zeros(len(pool))
     for j, (p, q) in enumerate(zip(cal.parameters, pool)):
         dz = (math.log1p(SENSITIVITY_STEP) / math.log(q.upper / q.lower) if q.log
@@ -352,7 +347,7 @@ def identify(problem: Problem, *, n_jobs: int = 2, max_directions: int = MAX_DIR
         z = z0.copy()
         z[j] += steps[j]
         try:
-            return (_whitened_residual(ev, z) - r0) / steps[j]
+            return (ev.residual(z, whiten=True) - r0) / steps[j]
         except Exception:  # a step the model refuses (validate): that parameter is not used
             return None
 

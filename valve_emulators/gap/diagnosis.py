@@ -42,6 +42,11 @@ PAIR_POOL = 3
 JOINT_POOL = 3
 
 
+def _composable(a: Effect, b: Effect) -> bool:
+    """Can ``a`` and ``b`` be fitted as a pair? Two sub-tick input-event effects do not compose."""
+    return not (type(a).input_events is not Effect.input_events and type(b).input_events is not Effect.input_events)
+
+
 class Diagnosis:
     """Where the model departs from measured data, which effect explains it, and by how much.
 
@@ -280,8 +285,7 @@ class Diagnosis:
         if self.pairs and len(ok) >= 2 and (ok[0].heldout_reduction or 0.0) < PAIR_TRIGGER:
             a, b = ok[0], ok[1]
             ea, eb = a.candidate.effects[0], b.candidate.effects[0]
-            if not (type(ea).input_events is not Effect.input_events
-                    and type(eb).input_events is not Effect.input_events):
+            if _composable(ea, eb):
                 out.append(self._joint((ea, eb), a.values + b.values))
         bar.close()
         return out
@@ -312,8 +316,8 @@ class Diagnosis:
             ea, eb = a.candidate.effects[0], b.candidate.effects[0]
             if ea.label == eb.label:
                 continue
-            if type(ea).input_events is not Effect.input_events and type(eb).input_events is not Effect.input_events:
-                continue  # two sub-tick input-event effects do not compose
+            if not _composable(ea, eb):
+                continue
             pairs.append(Candidate((ea, eb)))
             starts.append(a.values + b.values)
         if not pairs:
