@@ -198,6 +198,38 @@ def test_a_flood_of_changing_values_is_coalesced_to_twice_the_command_rate(rig):
     assert inst.values["frames_coalesced"] == "9" and inst.values["frames_valid"] == "10"
 
 
+def test_commands_read_later_than_the_command_timeout_warn_in_the_diagnostics(channel):
+    """A receive thread that falls behind the bus forwards commands the ECU replaced long ago: the bus
+    status says so (frames stamped 0.5 s before the bridge reads them, beyond the 0.1 s timeout)."""
+    config = load()
+    bridge = CanBridge(config, RecordingLink(), interface="virtual", channel=channel, clock=Clock())
+    bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    try:
+        bridge.supervise()
+        bridge.diagnostics()  # a fresh latency window
+        inst = config.instance(BRAKE)
+
+        def frames(counter0: int, age: float) -> None:
+            n = frames_in(bridge)
+            for c in range(5):
+                bus.send(can.Message(timestamp=time.time() - age, arbitration_id=inst.command.frame_id,
+                                     is_extended_id=False, data=bytes(command(config, counter=counter0 + c))))
+            assert wait(lambda: frames_in(bridge) == n + 5)
+
+        frames(0, 0.0)
+        diag = bridge.diagnostics()[0]
+        assert diag.level == 0 and "keep up" not in diag.message
+        frames(5, 0.5)
+        diag = bridge.diagnostics()[0]
+        assert diag.level == 1 and "does not keep up" in diag.message and "0.1 s command timeout" in diag.message
+        assert float(diag.values["command_latency_p50_us"]) >= 0.5e6
+        frames(10, 0.0)
+        assert bridge.diagnostics()[0].level == 0  # the next period is in time again
+    finally:
+        bus.shutdown()
+        bridge.stop()
+
+
 def test_command_timeout_publishes_the_fail_safe_and_sets_fault(rig):
     config, bridge, link, clock, bus = rig
     send(bus, config, command(config, counter=5, pedal_travel=0.004))

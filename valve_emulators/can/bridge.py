@@ -52,7 +52,10 @@ process without ROS.
   a valve whose commands arrive in time costs it a wake per timeout span,
   not one every few milliseconds;
 * :meth:`diagnostics`: frames in/out per ID, drops by reason, bus state,
-  latency percentiles.
+  latency percentiles; ``WARN`` when the median command frame of the period
+  was read later than the smallest command timeout after the bus had it (a
+  receive thread that cannot keep up forwards old commands: measured in a
+  saturated one-CPU guest, 17 s late).
 """
 
 from __future__ import annotations
@@ -869,6 +872,18 @@ class CanBridge:
                 "from_loop": {st.frame.label: st.loop_armed for i in self.instances for st in i.statuses},
             }
 
+    def _late_commands(self, latencies: np.ndarray | None) -> str:
+        """Why the period's commands are late (their median latency beyond the smallest command
+        timeout: the valve runs on commands the ECU replaced long ago), or ``""``."""
+        if latencies is None or not self.instances:
+            return ""
+        timeout = min(i.config.command_timeout_s for i in self.instances)
+        median = float(np.median(latencies))
+        if median <= timeout:
+            return ""
+        return (f"commands read {median:.3g} s after they were on the bus (median of {len(latencies)}), "
+                f"beyond the {timeout:g} s command timeout: this endpoint does not keep up")
+
     def diagnostics(self) -> list[DiagnosticStatus]:
         """One status for the bus, one per instance; latency windows restart."""
         sup = self.supervisor.summary()
@@ -894,6 +909,10 @@ class CanBridge:
         elif new_drops:
             level = max(level, WARN_LEVEL)
             message = f"{state}; dropped {new_drops} frame(s)"
+        late = self._late_commands(rx)
+        if late and level < ERROR_LEVEL:
+            level = WARN_LEVEL
+            message += f"; {late}"
         values: dict[str, Any] = {
             "interface": self.interface,
             "receive_scheduling": self.receive_scheduling,
