@@ -50,6 +50,12 @@ from valve_emulators.testing import NodeProcess, Probe  # noqa: E402
 BRAKE = "/brake_valve"
 START_TIMEOUT = 240.0  # the guest imports several times slower than the host
 GUEST_RATE_HZ = 500.0  # the tick rate of the valves whose default is higher (see start_rig)
+# The frame cycle and topic rate of the valves whose default is faster (see start_rig). A system call
+# costs the guest ~80 us (200k time.monotonic() calls: 16.6 s against 0.026 s on the host): at the
+# servo valve's 1 ms frames the guest's CPU was saturated (valve 39 %, bridge 28 %, ECU and probe 24 %),
+# the bridge read 11 command frames a second and forwarded them 17 s late (command_latency_p50)
+GUEST_CYCLE_S = 0.01
+GUEST_PUBLISH_HZ = 100.0
 
 
 def driven_instances(config):
@@ -87,7 +93,9 @@ def offline_final(inst, values: dict, hold: float) -> dict:
 # The brake valve's 0.0045 m laps at a friction-bound point: one CI run settled 9.7 kPa (6.6 % of
 # the step) below the offline run. 0.2 in (the thesis' ramp, 0.00508 m) laps at one pressure:
 # 288.8-289.5 kPa against the offline 289.1 kPa in the canplayer test's runs.
-STEPS = {"brake_valve": {"pedal_travel": 0.00508}}
+# The EPVA's solenoid is a switch: 0.3 of its range moves nothing (valve_lift, cylinder_pressure and
+# velocity within 0.1 of their scale of rest offline), so its step is solenoid 1 on (lift 9.2 mm).
+STEPS = {"brake_valve": {"pedal_travel": 0.00508}, "epva": {"solenoid_1": 1.0}}
 
 
 def step_of(inst) -> dict:
@@ -132,8 +140,19 @@ def start_rig(namespaces: list[str], logs, command_timeout_s: float | None = Non
     base = load()
     data = yaml.safe_load(base.path.read_text())
     data["dbc"] = str(base.dbc_path)
-    data["instances"] = [dict(e, **({"command_timeout_s": command_timeout_s} if command_timeout_s else {}))
-                         for e in data["instances"] if "/" + e["namespace"].strip("/") in namespaces]
+    cycles = {i.namespace: (i.command.cycle_s, [st.cycle_s for st in i.statuses]) for i in base.instances}
+
+    def guest_entry(e: dict) -> dict:
+        ns = "/" + e["namespace"].strip("/")
+        command_cycle, status_cycles = cycles[ns]
+        e = dict(e, **({"command_timeout_s": command_timeout_s} if command_timeout_s else {}))
+        if (command_cycle or GUEST_CYCLE_S) < GUEST_CYCLE_S:
+            e["command_cycle_s"] = GUEST_CYCLE_S
+        if min(c or GUEST_CYCLE_S for c in status_cycles) < GUEST_CYCLE_S:
+            e["status_cycle_s"] = GUEST_CYCLE_S
+        return e
+
+    data["instances"] = [guest_entry(e) for e in data["instances"] if "/" + e["namespace"].strip("/") in namespaces]
     mapping = logs / "can_bridge.yaml"
     mapping.write_text(yaml.safe_dump(data))
     config = load(mapping)
@@ -148,8 +167,11 @@ def start_rig(namespaces: list[str], logs, command_timeout_s: float | None = Non
         # the guest's one slow CPU does not hold a 2 kHz valve beside a bridge and an ECU: a valve that cannot
         # keep up catches up back to back (its thread then takes the whole CPU) and jumps. These tests are
         # about function; `bench` measures timing on the host
-        if create(inst.valve).node_defaults["rate_hz"].value > GUEST_RATE_HZ:
+        defaults = create(inst.valve).node_defaults
+        if defaults["rate_hz"].value > GUEST_RATE_HZ:
             can_args[inst.namespace] += ["-p", f"rate_hz:={GUEST_RATE_HZ!r}"]
+        if defaults["publish_rate_hz"].value > GUEST_PUBLISH_HZ:
+            can_args[inst.namespace] += ["-p", f"publish_rate_hz:={GUEST_PUBLISH_HZ!r}"]
     nodes = [NodeProcess(f"{i.valve}_node", "--ros-args", "-r", f"__ns:={i.namespace}", *can_args[i.namespace],
                          log=logs / f"{i.valve}.log") for i in insts]
     bridge = None
@@ -242,6 +264,8 @@ def test_the_test_ecu_drives_every_valve_and_the_status_reflects_the_model(valve
         specs = {spec.topic: spec for st in inst.statuses for spec in st.signals}
 
         rest = offline_final(inst, {}, hold)
+        assert any(abs(v - rest[k]) > 10 * specs[k].scale for k, v in expected.items()), (
+            f"{inst.namespace}: the step {step} moves no status signal offline ({expected} at rest {rest})")
 
         def close(r, expected=expected, specs=specs, rest=rest) -> bool:
             # 5 % of the step's effect: the real-time run's sub-tick input timing moves e.g. the brake
@@ -271,8 +295,12 @@ def test_the_test_ecu_drives_every_valve_and_the_status_reflects_the_model(valve
         assert probe.wait_for(as_published, 10.0), f"{inst.namespace}: the status does not carry the node's outputs"
         if bridge is not None:  # the bridge path: the step reached the node as one commands message
             name, value = next(iter(step.items()))
-            assert any(abs(v - quantised(next(s for s in inst.command.signals if s.topic == name), value)) < 1e-9
-                       for v in forwarded(probe, inst, name, t0)), forwarded(probe, inst, name, t0)[-5:]
+            target = quantised(next(s for s in inst.command.signals if s.topic == name), value)
+            # (waited for: the probe shares the test process with the ECU and may hear it seconds late)
+            def reached(target=target, inst=inst, name=name, t0=t0) -> bool:
+                return any(abs(v - target) < 1e-9 for v in forwarded(probe, inst, name, t0))
+
+            assert probe.wait_for(reached, 10.0), forwarded(probe, inst, name, t0)[-5:]
         assert not reading.fault and not reading.stale
         frames = [r for r in ecu.history[inst.namespace] if r.received > t0]
         assert len(frames) >= 10, f"only {len(frames)} status frames in {hold} s"
