@@ -65,7 +65,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from collections.abc import Collection, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -166,6 +166,13 @@ class CalibrationResult:
     dof: float | None = None
     #: its prior cost ``|(z - z0) / sd|^2`` (-2 log prior density, in the score's units; 0 without a prior)
     prior_cost: float = 0.0
+
+    def alone_heldout(self) -> GapSummary | None:
+        """The calibration alone's held-out gap, accepted or not (what a joint fit is measured against):
+        the calibrated baseline when accepted, else its fit's held-out replay; None without a fit."""
+        if self.accepted and self.baseline:
+            return self.baseline["heldout"]
+        return self.fit.heldout if self.fit is not None else None
 
     @property
     def n_params(self) -> float:
@@ -449,19 +456,28 @@ class PriorSolver:
     GIL). A direction the data do not pin stays at its shipped value instead of wandering, so all
     parameters can be fitted at once where an unregularised fit of more than a few is degenerate.
 
-    After the call: ``dof`` the effective number of fitted parameters, ``tr(H_d (H_d + P)^-1)``
+    ``z0`` may be ``None`` with ``centre`` the prior's values (one dict per effect of the candidate):
+    the call then takes ``z0`` from the evaluator it fits with (no second evaluator for the centre).
+
+    After the call: ``evaluator`` the one it fitted with; ``dof`` the effective number of fitted
+    parameters, ``tr(H_d (H_d + P)^-1)``
     (``H_d`` the data's Gauss-Newton Hessian, ``P`` the prior's; Hastie, Tibshirani & Friedman
     2009, eq. 3.50), counted in the BIC penalty in place of the pool size; ``sd`` each parameter's
     posterior standard deviation (value units); ``iterations``, ``evaluations``.
     """
 
-    def __init__(self, z0: np.ndarray, sd: np.ndarray, n_jobs: int = 2, iterations: int | None = None) -> None:
-        self.z0 = np.asarray(z0, float)
+    def __init__(self, z0: np.ndarray | None, sd: np.ndarray, n_jobs: int = 2, iterations: int | None = None,
+                 centre: Sequence[Mapping[str, float]] | None = None) -> None:
+        if z0 is None and centre is None:
+            raise ValueError("PriorSolver needs z0 or centre")
+        self.centre = centre
+        self.z0 = np.asarray(z0, float) if z0 is not None else np.full(len(sd), np.nan)
         self.max_iterations = PRIOR_ITERATIONS if iterations is None else iterations
         self.sd_z = np.asarray(sd, float)
         self.n_jobs = max(1, n_jobs)
-        self.dof = float(len(z0))
-        self.sd: np.ndarray = np.full(len(z0), np.nan)
+        self.dof = float(len(sd))
+        self.sd: np.ndarray = np.full(len(sd), np.nan)
+        self.evaluator: Evaluator | None = None
         self.iterations = 0
         self.evaluations = 0
         self.step = PRIOR_STEPS[0]
@@ -470,6 +486,9 @@ class PriorSolver:
     def __call__(self, ev: Evaluator, z_start: np.ndarray) -> tuple[np.ndarray, None]:
         from scipy.optimize import least_squares
 
+        self.evaluator = ev
+        if self.centre is not None:
+            self.z0 = ev.z_of(self.centre)
         r0 = ev.residual(self.z0, whiten=True)
         n_eff = effective_samples(r0 / max(float(np.std(r0)), 1e-300))
         root_c = math.sqrt(min(n_eff / max(r0.size, 1), 1.0))
@@ -567,12 +586,10 @@ def fit_jointly(problem: Problem, effects: Sequence[Effect], starts: Sequence[di
     params = calibration_pool(model)
     cal = Calibration(model, params)
     cand = Candidate((cal, *effects))
-    probe = Evaluator(problem, cand, fit_budget_s=fit_budget_s)
-    z_prior = probe.z_of([cal.shipped(), *starts])
     sd = np.concatenate([prior_sd(cal, params, model)]
                         + [np.full(len(e.parameters), JOINT_EFFECT_SD if e.smooth else JOINT_PINNED_SD)
                            for e in effects])
-    solver = PriorSolver(z_prior, sd, n_jobs=n_jobs, iterations=JOINT_ITERATIONS)
+    solver = PriorSolver(None, sd, n_jobs=n_jobs, iterations=JOINT_ITERATIONS, centre=[cal.shipped(), *starts])
     cal_start = {**cal.shipped(), **(calibration.values or {})}
     fit = fit_candidate(problem, cand, fit_budget_s=fit_budget_s, seed=seed, start=[cal_start, *starts],
                         solver=solver)
@@ -584,9 +601,10 @@ def fit_jointly(problem: Problem, effects: Sequence[Effect], starts: Sequence[di
         fit.uncertainty = [{p.name: float(next(sd_e)) for p in e.parameters} for e in effects]
         fit.prior_cost = solver.cost["prior"]
         fit.dof = solver.dof
-        if fit.z is not None:
+        if fit.z is not None and solver.evaluator is not None:
             fit.z = fit.z[k:]
-            fit.at_neutral = bool(fit.z.size) and bool(np.all(np.abs(fit.z - neutral_z(probe)[k:]) <= NEUTRAL_TOL))
+            fit.at_neutral = bool(fit.z.size) and bool(
+                np.all(np.abs(fit.z - neutral_z(solver.evaluator)[k:]) <= NEUTRAL_TOL))
     fit.candidate = Candidate(tuple(effects))
     fit.fitted_on = "jointly"
     return fit
@@ -627,8 +645,7 @@ def calibrate(problem: Problem, shipped_heldout: GapSummary, n_eff: float, *, fi
     shipped = cal.shipped()
     solver = None
     if calibration_set == "prior":
-        probe = Evaluator(problem, Candidate((cal,)), fit_budget_s=fit_budget_s)
-        solver = PriorSolver(probe.z_of([shipped]), prior_sd(cal, params, model), n_jobs=n_jobs)
+        solver = PriorSolver(None, prior_sd(cal, params, model), n_jobs=n_jobs, centre=[shipped])
     fit = fit_candidate(problem, Candidate((cal,)), fit_budget_s=fit_budget_s, seed=seed, start=[shipped],
                         solver=solver)
     out = CalibrationResult("failed", fit.message, declared, shipped, fit=fit, selection=selection)

@@ -276,7 +276,7 @@ class Diagnosis:
                 picked.append(f)
             if len(picked) == JOINT_POOL:
                 break
-        bar = Progress(len(picked) + 1, "jointly ", enabled=self.progress)
+        bar = Progress(len(picked), "jointly ", enabled=self.progress)  # (+1 once the pair is known to run)
         out = []
         for f in picked:
             out.append(self._joint(f.candidate.effects, f.values))
@@ -286,7 +286,9 @@ class Diagnosis:
             a, b = ok[0], ok[1]
             ea, eb = a.candidate.effects[0], b.candidate.effects[0]
             if _composable(ea, eb):
+                bar.total += 1
                 out.append(self._joint((ea, eb), a.values + b.values))
+                bar.step(f"{ea.label} + {eb.label}")
         bar.close()
         return out
 
@@ -298,7 +300,7 @@ class Diagnosis:
         if f.status != "fitted" or f.heldout is None or f.dof is None:
             return f
         shipped = self.baseline_["heldout"]
-        alone = cal.baseline["heldout"] if cal.accepted and cal.baseline else (cal.fit.heldout if cal.fit else None)
+        alone = cal.alone_heldout()
         before = alone if alone is not None else shipped
         n_eff = self.heldout_effective_samples_
         f.heldout_reduction, f.heldout_reduction_raw = reduction(before, f.heldout)

@@ -265,9 +265,8 @@ def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSum
     if kind in ("both", "joint"):
         e1_ = e1
         if kind == "joint":  # the calibration alone's held-out excess gap, accepted or not
-            fit_c = getattr(calibration, "fit", None)
-            e1_ = e1 if cal is not None else (fit_c.heldout.excess_gap if fit_c is not None and fit_c.heldout
-                                              else e0)
+            alone = calibration.alone_heldout() if calibration is not None else None
+            e1_ = alone.excess_gap if alone is not None else e0
         ps, ms, us = _shares(e0, e1_, top.heldout.excess_gap)
         how = "of the calibrated model" if kind == "both" else "of the calibration alone, fitted jointly with it"
         why_top += (f" {how}; of the shipped model's, calibration (parameter error) closes "
