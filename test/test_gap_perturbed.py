@@ -145,6 +145,33 @@ def test_the_command_line_switch_runs_the_perturbed_benchmark(capsys, tmp_path):
     for key, value in data["summary"].items():
         assert f"- {key}: {value}" in out
     assert main(["gap", "benchmark", "--perturbed", "--outside", "2", "--quiet"]) == 2
+    assert main(["gap", "benchmark", "--oracle", "--quiet"]) == 2  # the default benchmark's truth is the model
+
+
+@pytest.mark.slow
+def test_the_oracle_diagnoses_with_the_truths_own_parameters():
+    """--oracle: the parameter error is gone (what is left is the finer stepping and the history), an
+    effect beside it is named; the same case with the shipped model carries the whole parameter error."""
+    cases = benchmark.perturbed_cases("servo_valve", 4, 2026)
+    only, offset = cases[0], cases[3]
+    assert only.truth.kind == "parameters" and [e.id for e, _ in offset.truth.effects] == ["sensor_offset"]
+    shipped = benchmark.run_perturbed_case(only)
+    oracle = benchmark.run_perturbed_case(only, oracle=True)
+    assert oracle.baseline_excess_gap <= 0.1 * shipped.baseline_excess_gap, (oracle.baseline_excess_gap,
+                                                                             shipped.baseline_excess_gap)
+    assert oracle.scores["correct"] and oracle.predicted in ("none", "parameter_error"), oracle.predicted
+    named = benchmark.run_perturbed_case(offset, oracle=True)
+    assert named.predicted == "sensor_offset" and named.scores["top1"], named.predicted
+
+
+@pytest.mark.slow
+def test_a_second_effect_the_first_masks_is_found_by_the_stepwise_pairs():
+    """Brake case 7 (input lag + a 5 % sensor gain) with the truth's parameters: the gain is not among
+    the three best singles, so only the best single paired with every other one names both."""
+    case = benchmark.perturbed_cases("brake_valve", 8, 2026)[7]
+    assert case.truth.label == "input_lag+sensor_gain"
+    r = benchmark.run_perturbed_case(case, oracle=True)
+    assert r.predicted == "input_lag+sensor_gain" and r.scores["both_named"], (r.predicted, r.heldout_reduction)
 
 
 def test_two_effects_compose_by_their_definitions():

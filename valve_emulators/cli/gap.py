@@ -60,6 +60,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--perturbed", action="store_true",
                    help="benchmark: truths that are not the model (every parameter and regularisation drawn, "
                         "stepped finer, starting mid-history; 0, 1 or 2 effects or one outside the catalogue)")
+    p.add_argument("--oracle", action="store_true",
+                   help="benchmark --perturbed: diagnose with the truth's own parameter values (what no bench "
+                        "engineer knows): an upper bound for what calibration could reach on these data")
     p.add_argument("--sigma", metavar="LO,HI", default=None,
                    help="benchmark --perturbed: range of the per-case log-normal parameter sigma (default 0.05,0.15)")
     p.add_argument("--can-mapping", metavar="BRIDGE.yaml",
@@ -144,6 +147,8 @@ def _benchmark(args: argparse.Namespace) -> int:
     if n_cases < 1:
         return fail("--cases must be at least 1")
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+    if args.oracle and not args.perturbed:
+        return fail("--oracle is for benchmark --perturbed (the default benchmark's truths are the shipped model)")
     if args.perturbed:
         if args.outside:
             return fail("--outside is for the default benchmark; --perturbed has its own out-of-catalogue cases")
@@ -159,10 +164,11 @@ def _benchmark(args: argparse.Namespace) -> int:
                 return fail(f"--sigma {args.sigma!r}: need 0 <= LO <= HI <= 1")
             sigma = (lo, hi)
         pres = benchmark.run_perturbed(valves, n_cases, args.seed, n_jobs=max(1, args.jobs), sigma=sigma, log=log,
-                                       calibration_set=args.calibration_set)
+                                       calibration_set=args.calibration_set, oracle=args.oracle)
         print(f"valve-emulators gap benchmark --perturbed {' '.join('--valve ' + v for v in valves)} "
               f"--cases {n_cases} --seed {args.seed}" + (f" --sigma {args.sigma}" if args.sigma else "")
-              + (f" --calibration-set {args.calibration_set}" if args.calibration_set != "declared" else ""))
+              + (f" --calibration-set {args.calibration_set}" if args.calibration_set != "declared" else "")
+              + (" --oracle" if args.oracle else ""))
         print()
         print(pres.table())
         return _write_benchmark_json(pres, args.json)

@@ -707,14 +707,21 @@ class PerturbedResult:
     seconds: float
     scores: dict[str, bool | None]
     worst_regime: str | None = None
-    #: the shipped model's held-out excess gap (fraction of range) and its RMS / noise floor
+    #: the diagnosed model's held-out excess gap (fraction of range) and its RMS / noise floor (the shipped
+    #: model's; the truth's own parameters' with ``oracle``)
     baseline_excess_gap: float | None = None
     baseline_noise_ratio: float | None = None
 
 
 def run_perturbed_case(case: PerturbedCase, *, n_jobs: int = 2, fit_budget_s: float = 8.0,
-                       calibration_set: str = "declared") -> PerturbedResult:
+                       calibration_set: str = "declared", oracle: bool = False) -> PerturbedResult:
+    """Diagnose one perturbed case with the shipped model; ``oracle``: with the truth's own parameter
+    values and regularisation constants instead (told what no bench engineer knows: what is left is
+    the effects, the finer stepping, the unknown history and the noise, so the verdicts bound from
+    above what any calibration could reach on these data)."""
     model = create(case.valve)
+    if oracle:
+        model = case.truth.perturbation.apply(model)
     t0 = time.perf_counter()
     diag = Diagnosis(model, n_jobs=n_jobs, fit_budget_s=fit_budget_s,
                      calibration_set=calibration_set).fit(case.train, case.heldout)
@@ -739,6 +746,8 @@ def _share(rs: Sequence[PerturbedResult], key: str) -> str:
 @dataclass
 class PerturbedBenchmarkResult:
     results: list[PerturbedResult]
+    #: diagnosed with the truths' own parameter values (:func:`run_perturbed_case` ``oracle``)
+    oracle: bool = False
 
     def scored(self) -> list[PerturbedResult]:
         return [r for r in self.results if not r.case.truth.undetectable]
@@ -759,7 +768,7 @@ class PerturbedBenchmarkResult:
                 "confidence": r.confidence, "heldout_reduction": r.heldout_reduction, "scores": r.scores,
                 "worst_regime": r.worst_regime, "baseline_excess_gap": r.baseline_excess_gap,
                 "baseline_noise_ratio": r.baseline_noise_ratio, "seconds": r.seconds})
-        return {"benchmark": "perturbed", "cases": cases, "summary": self.summary()}
+        return {"benchmark": "perturbed", "oracle": self.oracle, "cases": cases, "summary": self.summary()}
 
     def summary(self) -> dict[str, str | int]:
         s = self.scored()
@@ -793,7 +802,8 @@ class PerturbedBenchmarkResult:
         gaps = [r.baseline_excess_gap for r in by["parameters"] if r.baseline_excess_gap is not None]
         ratios = [r.baseline_noise_ratio for r in by["parameters"] if r.baseline_noise_ratio is not None]
         if gaps:
-            out["parameter error only: shipped model's held-out excess gap, median (range)"] = (
+            out[f"parameter error only: {'oracle' if self.oracle else 'shipped'} model's held-out excess gap, "
+                "median (range)"] = (
                 f"{statistics.median(gaps):.2%} ({min(gaps):.2%}-{max(gaps):.2%}) of the output range, "
                 f"{statistics.median(ratios):.0f} x the noise floor")
         return out
@@ -801,13 +811,13 @@ class PerturbedBenchmarkResult:
 
 def run_perturbed(valves: Sequence[str] | None = None, n_cases: int = 24, seed: int = 0, *, n_jobs: int = 2,
                   sigma: tuple[float, float] = SIGMA, log: Callable[[str], None] | None = None,
-                  calibration_set: str = "declared") -> PerturbedBenchmarkResult:
-    """Run the perturbed benchmark (``valve-emulators gap benchmark --perturbed``)."""
+                  calibration_set: str = "declared", oracle: bool = False) -> PerturbedBenchmarkResult:
+    """Run the perturbed benchmark (``valve-emulators gap benchmark --perturbed [--oracle]``)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     results = []
     for valve in valves or sorted(VALVES):
         for case in perturbed_cases(valve, n_cases, seed, sigma=sigma):
-            r = run_perturbed_case(case, n_jobs=n_jobs, calibration_set=calibration_set)
+            r = run_perturbed_case(case, n_jobs=n_jobs, calibration_set=calibration_set, oracle=oracle)
             results.append(r)
             tr = case.truth
             vals = "; ".join(f"{e.id}: " + ", ".join(f"{k}={x:.3g}" for k, x in v.items()) for e, v in tr.effects)
@@ -815,8 +825,9 @@ def run_perturbed(valves: Sequence[str] | None = None, n_cases: int = 24, seed: 
             base = f"{r.baseline_excess_gap:.2%}" if r.baseline_excess_gap is not None else "-"
             verdict = ("not scored" if tr.undetectable else ("ok" if r.scores["correct"] else "MISS"))
             log(f"{valve} case {case.index:3d} [{tr.kind}, sigma {tr.perturbation.sigma:.0%}, "
-                f"x{tr.perturbation.substeps} finer, shipped model's excess gap {base}]: truth {tr.label}({vals}) -> "
+                f"x{tr.perturbation.substeps} finer, {'oracle' if oracle else 'shipped'} model's excess gap {base}]: "
+                f"truth {tr.label}({vals}) -> "
                 f"{r.predicted} "
                 f"[{r.status}, {r.confidence or '-'}] reduction {red} regime {r.worst_regime} {verdict} "
                 f"({r.seconds:.1f} s)")
-    return PerturbedBenchmarkResult(results)
+    return PerturbedBenchmarkResult(results, oracle=oracle)

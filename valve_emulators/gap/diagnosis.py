@@ -310,11 +310,17 @@ class Diagnosis:
         return f
 
     def _fit_pairs(self, fits: Sequence[Fit]) -> list[Fit]:
-        good = [f for f in rank(fits) if f.status == "fitted" and f.score is not None
-                and (f.heldout_reduction or 0) > 0][:PAIR_POOL]
+        """Pairs of the :data:`PAIR_POOL` best singles, and the best single with every other fitted one
+        (forward stepwise selection: a second effect that the first one masks, alone nowhere near the
+        top, e.g. a sensor gain beside an input lag), each started from the two singles' values."""
+        ranked = [f for f in rank(fits) if f.status == "fitted" and f.score is not None]
+        good = [f for f in ranked if (f.heldout_reduction or 0) > 0][:PAIR_POOL]
+        combos = list(itertools.combinations(good, 2))
+        if good:
+            combos += [(good[0], f) for f in ranked if all(f is not g for g in good)]
         pairs = []
         starts = []
-        for a, b in itertools.combinations(good, 2):
+        for a, b in combos:
             ea, eb = a.candidate.effects[0], b.candidate.effects[0]
             if ea.label == eb.label:
                 continue
