@@ -601,10 +601,10 @@ def fit_jointly(problem: Problem, effects: Sequence[Effect], starts: Sequence[di
         fit.uncertainty = [{p.name: float(next(sd_e)) for p in e.parameters} for e in effects]
         fit.prior_cost = solver.cost["prior"]
         fit.dof = solver.dof
-        if fit.z is not None and solver.evaluator is not None:
+        if fit.z is not None:
             fit.z = fit.z[k:]
-            fit.at_neutral = bool(fit.z.size) and bool(
-                np.all(np.abs(fit.z - neutral_z(solver.evaluator)[k:]) <= NEUTRAL_TOL))
+            fit.at_neutral = (solver.evaluator is not None and bool(fit.z.size) and bool(
+                np.all(np.abs(fit.z - neutral_z(solver.evaluator)[k:]) <= NEUTRAL_TOL)))
     fit.candidate = Candidate(tuple(effects))
     fit.fitted_on = "jointly"
     return fit
