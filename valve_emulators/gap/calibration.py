@@ -544,8 +544,9 @@ class PriorSolver:
         self.iterations = int(res.njev or 0)
         self.evaluations = ev.evaluations
         f = res.fun
+        start = root_c * r0  # the data part at z0 (its prior part is 0): no replay again
         self.cost = {"data": float(np.dot(f[:m], f[:m])), "prior": float(np.dot(f[m:], f[m:])),
-                     "start": float(np.dot(fun(self.z0), fun(self.z0)))}
+                     "start": float(np.dot(start, start))}
         return res.x, None
 
 

@@ -42,6 +42,11 @@ PAIR_POOL = 3
 JOINT_POOL = 3
 
 
+def _fitted_singles(fits: Sequence[Fit]) -> list[Fit]:
+    """The fitted and scored single-effect fits of ``fits``, best first."""
+    return [f for f in rank(fits) if f.status == "fitted" and f.score is not None and len(f.candidate.effects) == 1]
+
+
 def _composable(a: Effect, b: Effect) -> bool:
     """Can ``a`` and ``b`` be fitted as a pair? Two sub-tick input-event effects do not compose."""
     return not (type(a).input_events is not Effect.input_events and type(b).input_events is not Effect.input_events)
@@ -237,10 +242,15 @@ class Diagnosis:
             f.fitted_on = "calibrated" if calibrated else "shipped"
             f.heldout_reduction, f.heldout_reduction_raw = reduction(before, f.heldout)
             f.score = score(before, f.heldout, f.candidate.n_params, n_eff)
-            f.heldout_reduction_shipped = reduction(shipped, f.heldout)[0]
-            f.score_shipped = score(shipped, f.heldout, f.candidate.n_params + k_cal, self.heldout_effective_samples_)
-            if calibrated:  # -2 log prior of the calibrated values (0 without a prior)
-                f.score_shipped -= self.calibration_.prior_cost
+            # -2 log prior of the calibrated values (0 without a prior)
+            self._against_shipped(f, f.candidate.n_params + k_cal, self.calibration_.prior_cost if calibrated else 0.0)
+
+    def _against_shipped(self, f: Fit, n_params: float, prior_cost: float) -> None:
+        """``f``'s reduction and score against the shipped model's held-out gap, ``n_params`` counted in
+        the penalty and ``prior_cost`` subtracted (the calibrated parameters' share of both)."""
+        shipped = self.baseline_["heldout"]
+        f.heldout_reduction_shipped = reduction(shipped, f.heldout)[0]
+        f.score_shipped = score(shipped, f.heldout, n_params, self.heldout_effective_samples_) - prior_cost
 
     def _fit_on_calibrated(self, fits: Sequence[Fit]) -> list[Fit]:
         """Every fitted single refitted on top of the calibrated model, started from its values.
@@ -248,8 +258,7 @@ class Diagnosis:
         All of them, not the best few on the shipped model: an effect whose fit on the shipped
         model the parameter error spoils (seal leakage beside wrong friction levels) ranks low there.
         """
-        good = [f for f in rank(fits) if f.status == "fitted" and f.score is not None
-                and len(f.candidate.effects) == 1]
+        good = _fitted_singles(fits)
         if not good:
             return []
         bar = Progress(len(good), "on calibrated", enabled=self.progress)
@@ -270,9 +279,8 @@ class Diagnosis:
         every effective parameter counted and the prior cost subtracted, as for the calibration alone).
         """
         picked: list[Fit] = []
-        for f in rank(fits):
-            if (f.status == "fitted" and f.score is not None and len(f.candidate.effects) == 1
-                    and f.candidate.label not in {p.candidate.label for p in picked}):
+        for f in _fitted_singles(fits):
+            if f.candidate.label not in {p.candidate.label for p in picked}:
                 picked.append(f)
             if len(picked) == JOINT_POOL:
                 break
@@ -305,15 +313,14 @@ class Diagnosis:
         n_eff = self.heldout_effective_samples_
         f.heldout_reduction, f.heldout_reduction_raw = reduction(before, f.heldout)
         f.score = score(before, f.heldout, max(f.dof - (cal.dof or 0.0), 0.0), n_eff) - (f.prior_cost - cal.prior_cost)
-        f.heldout_reduction_shipped = reduction(shipped, f.heldout)[0]
-        f.score_shipped = score(shipped, f.heldout, f.dof, n_eff) - f.prior_cost
+        self._against_shipped(f, f.dof, f.prior_cost)
         return f
 
     def _fit_pairs(self, fits: Sequence[Fit]) -> list[Fit]:
         """Pairs of the :data:`PAIR_POOL` best singles, and the best single with every other fitted one
         (forward stepwise selection: a second effect that the first one masks, alone nowhere near the
         top, e.g. a sensor gain beside an input lag), each started from the two singles' values."""
-        ranked = [f for f in rank(fits) if f.status == "fitted" and f.score is not None]
+        ranked = _fitted_singles(fits)
         good = [f for f in ranked if (f.heldout_reduction or 0) > 0][:PAIR_POOL]
         combos = list(itertools.combinations(good, 2))
         if good:
