@@ -17,7 +17,7 @@ import pytest
 from valve_emulators.gap import Diagnosis, benchmark
 from valve_emulators.gap.baseline import STATE_EVERY_S, Problem
 from valve_emulators.gap.data import Recording, noise_floor, whole
-from valve_emulators.gap.history import KINDS, REST, choose, lead_in
+from valve_emulators.gap.history import KINDS, REST, _forget_tick, burn_in, choose, lead_in
 from valve_emulators.gap.replay import replay
 from valve_emulators.models import create
 
@@ -137,3 +137,101 @@ def test_the_diagnosis_reports_the_history_and_names_no_effect_for_a_mid_history
     assert diag.baseline_["heldout"].excess_gap < 0.3 * rest_excess
     w = _startup_window(model)
     assert _startup_rms(diag.problem_, col, w) < 1.5 * held.noise["delivery_pressure"]
+
+
+# ---------------------------------------------------------------------------
+# unscored burn-in: traces cut mid-transient
+# ---------------------------------------------------------------------------
+def _cut_moving(model, seed: int, name: str) -> tuple[Recording, int]:
+    """A benchmark excitation replayed from rest, cut anywhere (inputs moving or not) where a rest
+    start is furthest from the truth over the first settle time: a file that starts mid-transient."""
+    rng = np.random.default_rng(seed)
+    rate = model.default_rate_hz
+    u = benchmark.excitation_inputs(model, "train", rng)
+    y = replay(model, rate, u).outputs
+    ex = benchmark.excitation_for(model)
+    col = model.output_names().index(ex.measured[0] if ex.measured else model.output_names()[0])
+    w = max(2, int(round(model.settle_time * rate)))
+    n = len(u)
+    best, k_best = -1.0, n // 2
+    for k in range(n // 4, 3 * n // 4 - w, max(1, n // 200)):
+        d = float(np.sqrt(np.mean((replay(model, rate, u[k:k + w]).outputs[:, col] - y[k:k + w, col]) ** 2)))
+        if d > best:
+            best, k_best = d, k
+    rng_y = float(np.ptp(y[:, col]))
+    sig = model.output_names()[col]
+    meas = y[k_best:, col] + rng.normal(0.0, benchmark.NOISE_FRACTION * rng_y, n - k_best)
+    t = np.arange(k_best, n) / rate
+    rec = Recording(name, rate, t, u[k_best:].copy(), {sig: meas}, {sig: noise_floor(meas)}, [f"cut at {k_best}"])
+    return rec, col
+
+
+def _rms(pb: Problem, block, col: int, lo: int, hi: int) -> float:
+    sig = pb.signals[0]
+    y = pb.baseline[pb.index(block.recording)].outputs[lo:hi, col]
+    return float(np.sqrt(np.mean((block.recording.measured[sig][lo:hi] - y) ** 2)))
+
+
+@pytest.mark.parametrize("valve", ["servo_valve", "ehpv", "epva"])
+def test_a_trace_cut_mid_transient_is_scored_only_after_the_model_forgets_its_start(valve):
+    """The burn-in covers the start-up residual a rest start leaves, on train and held-out data alike."""
+    model = create(valve)
+    train, col = _cut_moving(model, 11, "train")
+    held, _ = _cut_moving(model, 22, "heldout")
+    pb = Problem(model, [whole(train, "train")], [whole(held, "heldout")])
+    bi = burn_in(pb)
+    assert bi.names == [r.name for r in pb.recordings]
+    assert all(bi.forgets), bi.to_dict()
+    for rec, n, cap in zip(pb.recordings, bi.ticks, bi.cap_s):
+        block = next(b for b in pb.blocks if b.recording is rec)
+        noise = rec.noise[pb.signals[0]]
+        assert 0 < n <= cap * pb.rate_hz + 1
+        # the cut is mid-transient: a rest start is far off at first (else the test is vacuous) ...
+        assert _rms(pb, block, col, 0, n) > 5.0 * noise, (rec.name, n)
+        # ... and at the noise floor once the burn-in is over
+        assert _rms(pb, block, col, n, len(rec)) < 1.5 * noise, (rec.name, n, bi.to_dict())
+    # chosen from the inputs and the model only: measured data that differ give the same burn-in
+    shifted = Recording(held.name, held.rate_hz, held.time, held.inputs,
+                        {s: v + 0.3 * np.ptp(v) for s, v in held.measured.items()}, held.noise, [])
+    pb2 = Problem(model, [whole(train, "train")], [whole(shifted, "heldout")])
+    assert burn_in(pb2).ticks == bi.ticks
+
+
+def test_a_friction_bound_lap_gets_no_burn_in_its_history_is_estimated():
+    model = create("brake_valve")
+    train, _ = _cut_trace(model, "train", 101, "train")
+    held, _ = _cut_trace(model, "train", 202, "heldout")
+    bi = burn_in(Problem(model, [whole(train, "train")], [whole(held, "heldout")]))
+    assert bi.forgets == [False, False] and bi.ticks == [0, 0], bi.to_dict()
+    assert all(m is None for m in bi.memory)
+
+
+def test_the_forget_tick_is_where_the_start_up_spread_has_decayed_to_the_memory_level():
+    e2 = np.zeros(1000)
+    e2[:100] = 400.0  # a start-up spread of 20 noise floors
+    # windows of 50 ticks, cap at 200: nothing after the cap, so the level is 0 and the
+    # burn-in ends at the first window whose RMS is within AGREE_WINDOW_RMS (one tick of 400 left)
+    assert _forget_tick(e2, 50, 0, 200) == (99, 0.0)
+    e2[600:603] = 100.0  # a short pulse after the cap: window RMS sqrt(300/50) = 2.4
+    k, level = _forget_tick(e2, 50, 0, 200)
+    assert k == 99 and level == pytest.approx(np.sqrt(6.0))
+    e2[600:620] = 100.0  # a memory level of sqrt(2000/50) = 6.3 noise floors: the start-up decays to it sooner
+    k, level = _forget_tick(e2, 50, 0, 200)
+    assert level == pytest.approx(np.sqrt(40.0)) and k == 95
+    assert _forget_tick(np.zeros(500), 50, 30, 200) == (30, 0.0)  # not before the first scored tick
+
+
+@pytest.mark.slow
+def test_the_diagnosis_of_an_epva_trace_cut_mid_transient_reports_its_burn_in_and_names_no_effect():
+    model = create("epva")
+    train, _ = _cut_moving(model, 11, "train")
+    held, _ = _cut_moving(model, 22, "heldout")
+    diag = Diagnosis(model).fit(train, held)
+    doc = diag.to_dict()
+    rows = doc["history"]["burn_in"]["recordings"]
+    assert [r["recording"] for r in rows] == ["train", "heldout"] and all(r["burn_in_s"] > 0 for r in rows)
+    assert diag.problem_.heldout[0].start == diag.burn_in_.ticks[1] > 0
+    assert diag.verdict_.effect is None, diag.verdict_.reason
+    off = Diagnosis(model, burn_in=False).fit(train, held)
+    assert off.burn_in_ is None and off.to_dict()["history"]["burn_in"] is None
+    assert diag.baseline_["heldout"].excess_gap < 0.3 * off.baseline_["heldout"].excess_gap

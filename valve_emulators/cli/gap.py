@@ -48,6 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--history", default="auto", choices=("auto", "rest", "from_below", "from_above", "from_full"),
                    help="state the traces start from: auto = chosen on the training data (default); rest = settled "
                    "at the first row")
+    p.add_argument("--no-burn-in", action="store_true",
+                   help="score every recording from its first row (default: not before the model provably forgets "
+                   "where it started)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     # benchmark options
     p.add_argument("--valve", dest="bench_valves", action="append", default=None,
@@ -97,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         diag = Diagnosis(model, effects, n_jobs=max(1, args.jobs), fit_budget_s=args.budget, pairs=not args.no_pairs,
                          train_fraction=args.train_fraction, progress=not args.quiet,
                          calibrate=not args.no_calibrate, history=args.history,
-                         calibration_set=args.calibration_set).fit(train, heldout)
+                         calibration_set=args.calibration_set, burn_in=not args.no_burn_in).fit(train, heldout)
     except GapInputError as exc:
         return fail(str(exc))
     v = diag.verdict_
@@ -105,6 +108,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"{model.name}: {diag.split_}")
     print(f"history: {diag.problem_.history} (chosen on the training data)" if args.history == "auto"
           else f"history: {diag.problem_.history}")
+    if diag.burn_in_ is not None:
+        bi = diag.burn_in_
+        print("burn-in (not scored): " + "; ".join(
+            f"{n} {s:.3g} s" + ("" if f else " (does not forget within its cap: none)")
+            for n, s, f in zip(bi.names, bi.seconds, bi.forgets)))
     print(f"baseline held-out gap {base.gap:.2%} of range (excess over noise {base.excess_gap:.2%})")
     print(f"calibration {diag.calibration_.status}: {diag.calibration_.reason}")
     for loc in diag.localization_:

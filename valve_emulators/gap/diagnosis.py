@@ -19,6 +19,7 @@ interface (signals, ``regimes``/``regime_of``, parameters, variants) only.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
 from collections.abc import Sequence
@@ -32,7 +33,7 @@ from .calibration import CalibrationResult, calibrate, fit_jointly
 from .data import Block, Recording, split, whole
 from .effects import Effect, catalogue
 from .fitting import Candidate, Evaluator, Fit, Progress, fit_all
-from .history import KINDS, REST, HistoryChoice, choose
+from .history import KINDS, REST, BurnIn, HistoryChoice, burn_in, choose
 from .verdict import PAIR_TRIGGER, Verdict, decide, rank, reduction, score, significant
 
 SCHEMA = "valve_emulators.gap/2"
@@ -84,12 +85,16 @@ class Diagnosis:
         ``"auto"``: choose the history the traces start from on the training data
         (:mod:`~valve_emulators.gap.history`); or one of its kinds (``"rest"``:
         settled at the first row, as before).
+    burn_in:
+        ``True``: leave unscored the ticks of each recording before the model
+        provably forgets where it started (:func:`~valve_emulators.gap.history.burn_in`;
+        none when it does not forget within its cap); ``False``: score from the first row.
     """
 
     def __init__(self, model: ValveModel, effects: Sequence[Effect] | None = None, *, n_jobs: int = 2,
                  fit_budget_s: float = 8.0, pairs: bool = True, train_fraction: float = 0.6, seed: int = 0,
                  progress: bool = False, rate_hz: float | None = None, calibrate: bool = True,
-                 history: str = "auto", calibration_set: str = "declared") -> None:
+                 history: str = "auto", calibration_set: str = "declared", burn_in: bool = True) -> None:
         from .calibration import CALIBRATION_SETS
 
         if calibration_set not in CALIBRATION_SETS:
@@ -108,6 +113,7 @@ class Diagnosis:
         self.calibrate = calibrate
         self.history = history
         self.calibration_set = calibration_set
+        self.burn_in = burn_in
 
     # ------------------------------------------------------------------------------
     def fit(self, train: Recording, heldout: Recording | None = None) -> Diagnosis:
@@ -122,6 +128,11 @@ class Diagnosis:
         blocks = ([b_train], [b_held])
         first = REST if self.history == "auto" else self.history
         pb = Problem(self.model, *blocks, rate_hz=self.rate_hz, history=first)
+        # an unscored burn-in where the model forgets its start (the same scored ticks for every hypothesis)
+        self.burn_in_: BurnIn | None = burn_in(pb) if self.burn_in else None
+        if self.burn_in_ is not None and any(self.burn_in_.ticks):
+            blocks = tuple([self._after_burn_in(b, pb) for b in group] for group in blocks)
+            pb = Problem(self.model, *blocks, rate_hz=self.rate_hz, history=first)
         self.history_: HistoryChoice = self._history(pb)
         if self.history_.kind != pb.history:
             pb = Problem(self.model, *blocks, rate_hz=self.rate_hz, history=self.history_.kind)
@@ -204,6 +215,15 @@ class Diagnosis:
                         "joint_s": t_joint_end - t_joint,
                         "n_jobs": self.n_jobs, "candidates": len(fits)}
         return self
+
+    def _after_burn_in(self, block: Block, pb: Problem) -> Block:
+        """``block`` without its recording's burn-in (only the recording's first block starts there)."""
+        rec = block.recording
+        first = min(b.start for b in pb.blocks if b.recording is rec)
+        n = self.burn_in_.ticks[pb.index(rec)] if self.burn_in_ is not None else 0
+        if block.start != first or n <= 0:
+            return block
+        return dataclasses.replace(block, start=min(block.start + n, block.stop - 1))
 
     def _history(self, pb: Problem) -> HistoryChoice:
         if self.history != "auto":
@@ -401,7 +421,8 @@ class Diagnosis:
             },
             "history": {**self.history_.to_dict(),
                         "calibrated": self.history_calibrated_.to_dict() if self.history_calibrated_ else None,
-                        "used": self.problem_.history},
+                        "used": self.problem_.history,
+                        "burn_in": self.burn_in_.to_dict() if self.burn_in_ is not None else None},
             "calibration": self.calibration_.to_dict(),
             "localization": self.localization_,
             "candidates": cands,

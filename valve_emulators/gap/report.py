@@ -199,6 +199,16 @@ def write_report(diag: Diagnosis, directory: str | Path) -> list[Path]:
         lines += ["| history | training SSE |", "|---|---|"]
         for h in hist["candidates"]:
             lines.append(f"| {h['kind']} | {'same as rest' if h['train_sse'] is None else _num(h['train_sse'])} |")
+    burn = hist.get("burn_in")
+    if burn:
+        lines += ["", "Unscored burn-in: the ticks before the model provably forgets where it started (replays of "
+                  "the recording's inputs from states spanning where it may have been agree after it):", "",
+                  "| recording | burn-in [s] | forgets within the cap | cap [s] | start states | "
+                  "memory left [noise floors, windowed RMS] |", "|---|---|---|---|---|---|"]
+        for r in burn["recordings"]:
+            mem = "-" if r["memory_noise_rms"] is None else f"{r['memory_noise_rms']:.2f}"
+            lines.append(f"| {r['recording']} | {r['burn_in_s']:.3g} | {'yes' if r['forgets'] else 'no'} | "
+                         f"{r['cap_s']:.3g} | {r['start_states']} | {mem} |")
     lines += ["", "## Calibration", "", f"**{cal['status']}**: {cal['reason']}.", ""]
     sel = cal.get("selection") or {}
     if sel.get("set") == "identifiable":
