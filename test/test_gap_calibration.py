@@ -106,3 +106,25 @@ def test_without_calibration_the_same_truth_is_not_called_parameter_error():
     assert diag.calibration_.status == "skipped"
     assert diag.verdict_.status != "parameter_error"
     assert diag.to_dict()["baseline"]["calibrated"] is None
+
+
+def test_a_quantiser_is_refitted_from_its_values_not_failed():
+    """A candidate with only step-like parameters, refitted from a start (the refit on the calibrated
+    model), is searched locally from it: it used to fail (``max_nfev`` 0 for no free parameter)."""
+    from valve_emulators.gap.baseline import Problem
+    from valve_emulators.gap.data import whole
+    from valve_emulators.gap.effects import SensorQuantization
+    from valve_emulators.gap.fitting import Candidate, Evaluator, fit_candidate
+
+    case = benchmark.perturbed_cases("epva", 7, 2026)[6]  # truth: sensor_quantization
+    pb = Problem(create("epva"), [whole(case.train, "train")], [whole(case.heldout, "heldout")])
+    cand = Candidate((SensorQuantization(signal="valve_lift"),))
+    first = fit_candidate(pb, cand)
+    assert first.status == "fitted", first.message
+    moved = [{k: v * 1.3 for k, v in first.values[0].items()}]
+    again = fit_candidate(pb, cand, start=moved)
+    assert again.status == "fitted", again.message
+    assert again.heldout is not None and set(again.uncertainty[0]) == set(first.values[0])
+    # a local search: never worse on the fit data than where it started
+    ev = Evaluator(pb, cand)
+    assert ev.cost(again.z) <= ev.cost(ev.z_of(moved))

@@ -474,6 +474,17 @@ WHITEN_FLOOR = 1.0e-4
 Solver = Callable[["Evaluator", np.ndarray], tuple[np.ndarray, "np.ndarray | None"]]
 
 
+def _central_jacobian(ev: Evaluator, z: np.ndarray, step: float) -> np.ndarray:
+    """Central-difference Jacobian of the fit residual at ``z`` (normalised space, clipped to [0, 1])."""
+    cols = []
+    for i in range(ev.k):
+        hi_, lo_ = z.copy(), z.copy()
+        hi_[i] = min(z[i] + step, 1.0)
+        lo_[i] = max(z[i] - step, 0.0)
+        cols.append((ev.residual(hi_) - ev.residual(lo_)) / max(hi_[i] - lo_[i], 1e-12))
+    return np.column_stack(cols)
+
+
 def fit_candidate(problem: Problem, candidate: Candidate, *, fit_budget_s: float = 8.0, seed: int = 0,
                   start: Sequence[dict[str, float]] | None = None, solver: Solver | None = None) -> Fit:
     """Fit ``candidate`` on the training data (module docstring), then replay all data.
@@ -498,6 +509,10 @@ def fit_candidate(problem: Problem, candidate: Candidate, *, fit_budget_s: float
                 z, jac = solver(ev, z0)
             elif len(free) == ev.k:
                 z, _, jac = _least_squares(ev, z0, max_nfev=12 * ev.k)
+            elif not free:  # only step-like parameters (a quantiser): a local pattern search from the start
+                fd = min(e.fd_step for e in candidate.effects)
+                z, _ = _pattern_search(ev, z0, ev.cost(z0), step=max(4 * fd, 0.01), min_step=fd / 2)
+                jac = _central_jacobian(ev, z, fd)
             else:  # a step-like parameter stays at its single-effect value
                 fixed = z0.copy()
 
@@ -533,14 +548,7 @@ def fit_candidate(problem: Problem, candidate: Candidate, *, fit_budget_s: float
             i0 = int(np.argmin(costs))
             fd = min(e.fd_step for e in candidate.effects)
             z, _ = _pattern_search(ev, starts[i0], costs[i0], step=max(4 * fd, 0.01), min_step=fd / 2)
-            # a central-difference Jacobian for the uncertainty
-            cols = []
-            for i in range(ev.k):
-                hi_, lo_ = z.copy(), z.copy()
-                hi_[i] = min(z[i] + fd, 1.0)
-                lo_[i] = max(z[i] - fd, 0.0)
-                cols.append((ev.residual(hi_) - ev.residual(lo_)) / max(hi_[i] - lo_[i], 1e-12))
-            jac = np.column_stack(cols)
+            jac = _central_jacobian(ev, z, fd)
         else:
             starts = _design(ev.k, not ev.simulates, rng)
             costs = [ev.cost(s) for s in starts]
