@@ -26,6 +26,12 @@ histories. :func:`choose` replays each on the training blocks and keeps the
 one with the least squared residual; ``rest`` stays unless another lowers the
 training SSE by :data:`MIN_GAIN`. The held-out recordings get the same kind of
 history built from their own first row.
+
+A trace cut while the valve moves starts in a state no lead-in reaches. Before
+the history is chosen, :func:`burn_in` finds, per recording and from the model
+and the inputs alone, the ticks before the model provably forgets where it
+started (replays from :func:`spanning_starts` agree); they are not scored. A
+model that does not forget within the cap (a friction-bound lap) gets none.
 """
 
 from __future__ import annotations
@@ -179,8 +185,8 @@ def spanning_starts(model: ValveModel, inputs: np.ndarray, rate_hz: float, t_fir
     Rest at the first row; the end state of every lead-in of :data:`KINDS`;
     the states settled with the command inputs at their declared minimum and
     maximum (the first row then arrives as a step); and states the
-    recording's own replay passes through (``visited``, recorded every
-    ``STATE_EVERY_S``; :data:`VISITED_STARTS` of them evenly spread, plus
+    recording's own replay passes through (``visited``, recorded at regular
+    ticks; :data:`VISITED_STARTS` of them evenly spread, plus
     those where an output of ``outputs`` (one row per recorded state) is
     lowest and highest, and :data:`MID_STROKE_STARTS` where the outputs move
     fastest, at least ``separation`` records apart): the bench may have been
