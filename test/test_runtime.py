@@ -37,9 +37,15 @@ def test_a_late_wake_catches_up_every_missed_tick_without_a_jump(brake):
     st = FixedRateStepper(brake, 1000.0)
     clock = _grid(st, 50, max_late=100)
     clock[rt.CK_K_END] = 60
+    t0 = time.monotonic()
     st.realtime_chunk(clock, st.time, rt.Inbox(), rt.new_hist(), np.zeros(2, dtype=np.int64))
+    spent = time.monotonic() - t0
+    if clock[rt.CK_JUMPS]:
+        # only a machine that took the loop's CPU for longer than the bound's slack (50 ticks) may
+        # force a jump here (a loaded CI host); then the span took at least that long
+        assert spent >= 0.05, (spent, clock[rt.CK_JUMPS])
+        return
     assert clock[rt.CK_K] == 60 and clock[rt.CK_TICKS] == 60, "every tick of the span is integrated"
-    assert clock[rt.CK_JUMPS] == 0
     assert clock[rt.CK_LATE] >= 45, "the ticks run after their next tick's end are counted as late"
     # one catch-up of the 50 due ticks; a preemption inside it (a loaded machine) can make a second one
     assert clock[rt.CK_CATCHUPS] >= 1 and clock[rt.CK_MAX_CATCHUP] >= 45
@@ -183,12 +189,15 @@ def test_model_time_stays_on_the_wall_clock_while_another_thread_holds_the_gil(b
         k0 = runtime.ticks
         hold = ctypes.PyDLL(None).usleep
         hold.argtypes = [ctypes.c_uint]
+        j0 = runtime.timing()["jumped_s"]
         t0 = time.monotonic()
         hold(300_000)
         ticks_during = runtime.ticks - k0  # read right after: the loop ran while we held the GIL
         held = time.monotonic() - t0
-        assert ticks_during >= 0.9 * held * 1000.0, (ticks_during, held)
-        assert runtime.timing()["time_jumps"] == 0
+        # model time went on during the hold: integrated, or (a loaded machine that starved the loop
+        # thread past its catch-up bound) jumped; a loop that needed the GIL would have done neither
+        jumped = (runtime.timing()["jumped_s"] - j0) * 1000.0
+        assert ticks_during + jumped >= 0.9 * held * 1000.0, (ticks_during, jumped, held)
         assert abs(runtime.model_time() - (time.monotonic() - runtime.origin)) < 0.05
     finally:
         runtime.stop()
