@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from typing import Any
 
 import rclpy
@@ -45,6 +46,7 @@ class PressureController(Node):
         self.pressure: float | None = None
         self.integral = 0.0  # m
         self.travel = 0.0
+        self._last: float | None = None  # time.monotonic() of the previous step
         self.create_subscription(FluidPressure, "delivery_pressure", self._on_pressure, 10)
         self.create_subscription(FluidPressure, "pressure_setpoint", self._on_setpoint, 10)
         self.pedal = self.create_publisher(Float64, "pedal_travel", 10)
@@ -59,9 +61,14 @@ class PressureController(Node):
             self.setpoint = msg.fluid_pressure
 
     def _step(self) -> None:
+        now = time.monotonic()
+        # the integrator advances by the time that passed (a timer on a loaded host runs late), at most
+        # five periods after a stall
+        dt = 1.0 / self.rate_hz if self._last is None else min(max(now - self._last, 0.0), 5.0 / self.rate_hz)
+        self._last = now
         if self.setpoint is not None and self.pressure is not None:
             error = self.setpoint - self.pressure
-            candidate = self.integral + self.ki * error / self.rate_hz
+            candidate = self.integral + self.ki * error * dt
             unclamped = self.kp * error + candidate
             if 0.0 <= unclamped <= self.travel_max:  # anti-windup: integrate only inside the range
                 self.integral = candidate

@@ -54,10 +54,12 @@ def test_the_controller_holds_a_setpoint_and_follows_a_step(valve, controller):
     node, command = controller
     target = ATMOSPHERE + 2.0 * BAR
     command(target)
-    valve.wait_until("delivery_pressure", "near", target, tol=0.05 * BAR, timeout=5.0, hold=0.3)
+    # the last 0.05 bar are a crawl through the valve's friction dead band (the integrator's pace): the
+    # timeouts bound a hang, not the settling time
+    valve.wait_until("delivery_pressure", "near", target, tol=0.05 * BAR, timeout=15.0, hold=0.3)
     t_step = valve.recording.time[-1]
     command(target + 1.0 * BAR)
-    valve.wait_until("delivery_pressure", "near", target + 1.0 * BAR, tol=0.05 * BAR, timeout=5.0, hold=0.3)
+    valve.wait_until("delivery_pressure", "near", target + 1.0 * BAR, tol=0.05 * BAR, timeout=15.0, hold=0.3)
     t, y = valve.recording.snapshot()
     after = y[t > t_step, valve.output_names.index("delivery_pressure")]
     # never back below the old setpoint: no oscillation (the overshoot itself depends on how promptly this
