@@ -61,6 +61,23 @@ def _command_columns(model: ValveModel) -> list[int]:
     return [names.index(n) for n in cmds]
 
 
+def _lead_start(model: ValveModel, kind: str, inputs: np.ndarray) -> np.ndarray:
+    """The input row a lead-in of ``kind`` settles at: the first row with the command inputs moved
+    to the declared minimum (``from_below``), the recording's highest value (``from_above``) or the
+    declared maximum (``from_full``; the recording's extreme where a limit is not declared)."""
+    start = np.asarray(inputs[0], dtype=np.float64).copy()
+    for j in _command_columns(model):
+        sig = model.inputs[j]
+        col = inputs[:, j]
+        if kind == "from_below":
+            start[j] = sig.minimum if np.isfinite(sig.minimum) else float(np.min(col))
+        elif kind == "from_above":
+            start[j] = float(np.max(col))
+        else:  # from_full
+            start[j] = sig.maximum if np.isfinite(sig.maximum) else float(np.max(col))
+    return start
+
+
 def lead_in(model: ValveModel, kind: str, inputs: np.ndarray, rate_hz: float) -> np.ndarray | None:
     """Lead-in input rows (one per tick, before the trace's first tick) of history ``kind``.
 
@@ -72,16 +89,7 @@ def lead_in(model: ValveModel, kind: str, inputs: np.ndarray, rate_hz: float) ->
     if kind not in KINDS:
         raise ValueError(f"unknown history {kind!r}; one of {', '.join(KINDS)}")
     u0 = np.asarray(inputs[0], dtype=np.float64)
-    start = u0.copy()
-    for j in _command_columns(model):
-        sig = model.inputs[j]
-        col = inputs[:, j]
-        if kind == "from_below":
-            start[j] = sig.minimum if np.isfinite(sig.minimum) else float(np.min(col))
-        elif kind == "from_above":
-            start[j] = float(np.max(col))
-        else:  # from_full
-            start[j] = sig.maximum if np.isfinite(sig.maximum) else float(np.max(col))
+    start = _lead_start(model, kind, inputs)
     if np.allclose(start, u0, rtol=0.0, atol=1e-12 * max(1.0, float(np.max(np.abs(u0))))):
         return None
     n_ramp = max(1, int(round(ramp_s(model) * rate_hz)))
@@ -198,11 +206,8 @@ def spanning_starts(model: ValveModel, inputs: np.ndarray, rate_hz: float, t_fir
         rows = lead_in(model, kind, inputs, rate_hz)
         if rows is not None:
             starts.append(start_state(model, rows, rate_hz, t_first))
-    for end in ("minimum", "maximum"):
-        u = u0.copy()
-        for j in _command_columns(model):
-            v = getattr(model.inputs[j], end)
-            u[j] = v if np.isfinite(v) else (np.min if end == "minimum" else np.max)(inputs[:, j])
+    for kind in ("from_below", "from_full"):  # the lead-ins' own extremes, settled there
+        u = _lead_start(model, kind, inputs)
         if not np.allclose(u, u0):
             starts.append(model.rest_state(u))
     if visited is not None and len(visited) > 1:
@@ -234,9 +239,9 @@ class BurnIn:
     """
 
     names: list[str]
-    #: burn-in ticks (0: none) and seconds
+    #: burn-in ticks (0: none), on the grid of ``rate_hz``
     ticks: list[int]
-    seconds: list[float]
+    rate_hz: float
     #: True when the replays from every spanning start agree within the cap
     forgets: list[bool]
     cap_s: list[float]
@@ -244,6 +249,10 @@ class BurnIn:
     #: the memory level after the cap (largest windowed RMS spread, noise floors): the start
     #: dependence the burn-in leaves (None when the model does not forget)
     memory: list[float | None]
+
+    @property
+    def seconds(self) -> list[float]:
+        return [n / self.rate_hz for n in self.ticks]
 
     def to_dict(self) -> dict:
         rows = zip(self.names, self.seconds, self.forgets, self.cap_s, self.starts, self.memory)
@@ -328,7 +337,7 @@ def burn_in(problem: object) -> BurnIn:
     pb = problem
     model = pb.model
     rate = pb.rate_hz
-    out = BurnIn([], [], [], [], [], [], [])
+    out = BurnIn([], [], rate, [], [], [], [])
     settle = max(1, int(round(model.settle_time * rate)))
     window = max(2, settle // 10)
     unit = np.array([max(pb.noise[s], AGREE_RANGE * pb.ranges[s]) for s in pb.signals])
@@ -367,7 +376,6 @@ def burn_in(problem: object) -> BurnIn:
         n = max(k - first, 0) if ok else 0
         out.names.append(rec.name)
         out.ticks.append(n)
-        out.seconds.append(n / rate)
         out.forgets.append(bool(ok))
         out.cap_s.append((cap - first) / rate)
         out.starts.append(len(starts))
