@@ -115,6 +115,10 @@ def run(args: argparse.Namespace) -> int:
             for n, s, f in zip(bi.names, bi.seconds, bi.forgets)))
     print(f"baseline held-out gap {base.gap:.2%} of range (excess over noise {base.excess_gap:.2%})")
     print(f"calibration {diag.calibration_.status}: {diag.calibration_.reason}")
+    for lat in diag.lattices_:
+        if lat.holds:
+            print(f"in the data ({'material' if lat.material else 'finer than the noise: not named'}): "
+                  f"{lat.describe()}")
     for loc in diag.localization_:
         if loc["kind"] == "regime":
             print(f"  {loc['regime']:>12s}: {loc['share']:6.1%} of the residual in "
@@ -128,8 +132,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"{f.label:44s} {f.train.gap:10.3%} {f.heldout.gap:10.3%} {red:>10s} {f.score:9.1f}")
     if v.status == "explained":
         eff = v.effect if isinstance(v.effect, str) else " + ".join(v.effect)
-        print(f"verdict: explained by {eff} ({v.confidence} confidence), held-out reduction {v.heldout_reduction:.1%}: "
-              f"{v.params}")
+        red = "-" if v.heldout_reduction is None else f"{v.heldout_reduction:.1%}"
+        print(f"verdict: explained by {eff} ({v.confidence} confidence), held-out reduction {red}: {v.params}")
     else:
         print(f"verdict: {v.status}: {v.reason}")
     if v.parameter_share is not None:

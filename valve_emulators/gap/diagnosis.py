@@ -9,7 +9,8 @@
 
 Configured in the constructor, :meth:`Diagnosis.fit` chooses the history
 the traces start from (:mod:`~valve_emulators.gap.history`), runs the
-baseline and localisation, calibrates the model's uncertain parameters
+baseline and localisation, reads the model-free evidence in the readings
+(:mod:`~valve_emulators.gap.signatures`), calibrates the model's uncertain parameters
 (:mod:`~valve_emulators.gap.calibration`), fits the candidates on top of the
 calibrated model, pairs and verdict; every result is a plain
 attribute ending in ``_``; :meth:`Diagnosis.to_dict` is the documented JSON
@@ -34,6 +35,7 @@ from .data import Block, Recording, split, whole
 from .effects import Effect, catalogue
 from .fitting import Candidate, Evaluator, Fit, Progress, fit_all
 from .history import KINDS, REST, BurnIn, HistoryChoice, burn_in, choose
+from .signatures import Lattice, lattices
 from .verdict import PAIR_TRIGGER, Verdict, decide, rank, reduction, score, significant
 
 SCHEMA = "valve_emulators.gap/2"
@@ -137,6 +139,8 @@ class Diagnosis:
         if self.history_.kind != pb.history:
             pb = Problem(self.model, *blocks, rate_hz=self.rate_hz, history=self.history_.kind)
         self.shipped_problem_ = pb
+        # model-free evidence: a lattice in the readings is measured, not fitted
+        self.lattices_: list[Lattice] = lattices(pb)
         t_base = time.perf_counter()
         self.baseline_ = {
             "train": pb.summary(pb.baseline_residuals(pb.train)),
@@ -208,7 +212,8 @@ class Diagnosis:
         t_joint_end = time.perf_counter()
         self.candidates_ = rank(fits)
         self.verdict_: Verdict = decide(self.baseline_["all"], self.candidates_,
-                                        shipped_heldout=self.baseline_["heldout"], calibration=self.calibration_)
+                                        shipped_heldout=self.baseline_["heldout"], calibration=self.calibration_,
+                                        lattices=self.lattices_)
         t_end = time.perf_counter()
         self.timing_ = {"total_s": t_end - t_start, "baseline_s": t_base - t_start,
                         "localization_s": t_cal - t_base, "calibration_s": t_cal_end - t_cal, "fit_s": t_end - t_fit,
@@ -425,6 +430,7 @@ class Diagnosis:
                         "burn_in": self.burn_in_.to_dict() if self.burn_in_ is not None else None},
             "calibration": self.calibration_.to_dict(),
             "localization": self.localization_,
+            "signatures": {"lattices": [lat.to_dict() for lat in self.lattices_]},
             "candidates": cands,
             "skipped": self.skipped_,
             "pairs_tried": self.pairs_tried_,

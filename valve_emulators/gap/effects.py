@@ -42,6 +42,7 @@ import numpy as np
 from ..jit import njit
 from ..models.base import ValveModel
 from ..params import merge
+from .signatures import find_lattice
 
 
 @dataclass(frozen=True)
@@ -554,18 +555,10 @@ class SensorQuantization(_SensorEffect):
         over ``k`` counts mismatches every reading above ``k``), so a grid
         cannot find it; the data can.
         """
-        y = np.asarray(measured.get(self.signal, []), dtype=np.float64)
-        y = np.unique(y[np.isfinite(y)])
-        if y.size < 3 or y.size > 0.5 * np.isfinite(measured[self.signal]).sum():
+        found = find_lattice(np.asarray(measured.get(self.signal, []), dtype=np.float64))
+        if found is None:
             return []  # not a lattice: (almost) every reading distinct
-        d = np.diff(y)
-        d = d[d > 1e-9 * max(float(np.ptp(y)), 1e-300)]
-        if d.size == 0:
-            return []
-        q = float(np.min(d))
-        # the lattice step is the common divisor of the gaps: refine q on them
-        k = np.maximum(np.round(d / q), 1.0)
-        q = float(np.sum(d * k) / np.sum(k * k))
+        q = found[0]
         return [{"step": q}]
 
     def transform_outputs(self, values: Mapping[str, float], outputs: np.ndarray, ctx: EffectContext) -> np.ndarray:

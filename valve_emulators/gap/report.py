@@ -189,6 +189,18 @@ def write_report(diag: Diagnosis, directory: str | Path) -> list[Path]:
         lines += ["", "Split of the shipped model's held-out excess gap: parameter error (closed by calibration) "
                   f"{_pct(v['parameter_share'])}, missing physics (closed by the named effect beyond it) "
                   f"{_pct(v['missing_physics_share'])}, unexplained {_pct(v['unexplained_share'])}."]
+    lats = [lat for lat in doc.get("signatures", {}).get("lattices", []) if lat["holds"]]
+    if lats:
+        lines += ["", "## Model-free evidence", "",
+                  "Readings on a lattice (a quantised sensor or bus signal, found in the data, not fitted; named "
+                  "when its error, step / sqrt 12, exceeds the noise floor):", "",
+                  "| signal | step | levels | on it (train / held-out) | step / sqrt 12 | noise floor | named |",
+                  "|---|---|---|---|---|---|---|"]
+        for lat in lats:
+            held = _pct(lat["share_heldout"]) if lat["share_heldout"] is not None else "-"
+            lines.append(f"| {lat['signal']} | {_num(lat['step'])} | {lat['levels']} | {_pct(lat['share_train'])} / "
+                         f"{held} | {_num(lat['quantisation_rms'])} | {_num(lat['noise'])} | "
+                         f"{'yes' if lat['material'] else 'no'} |")
     base = doc["baseline"]
     hist = doc["history"]
     cal = doc["calibration"]

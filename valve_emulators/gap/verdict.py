@@ -55,6 +55,10 @@ effect (or pair) fitted *jointly* with every pool parameter
 its ``score_shipped`` counting the effective parameters and subtracting the
 prior cost, as the calibration alone's score does.
 
+A quantised reading is measured in the data, not fitted
+(:mod:`~valve_emulators.gap.signatures`): a material lattice names
+``sensor_quantization`` beside the verdict above (:func:`with_lattices`).
+
 Every verdict splits the shipped model's held-out excess gap ``E0`` into
 ``parameter_share = (E0 - E1) / E0`` (closed by calibration, ``E1`` the
 calibrated baseline's), ``missing_physics_share = (E1 - E2) / E0`` (closed by
@@ -72,6 +76,7 @@ import numpy as np
 
 from .baseline import GapSummary
 from .fitting import Fit
+from .signatures import Lattice
 
 #: baseline RMS / noise floor below which a gap is noise
 NOISE_RATIO = 1.2
@@ -149,6 +154,8 @@ class Verdict:
     calibrated: bool = False  # the candidates were fitted on a calibrated model
     #: the chosen effect's reduction against the shipped baseline (explained only)
     heldout_reduction_shipped: float | None = None
+    #: model-free evidence in the readings (:mod:`~valve_emulators.gap.signatures`): every lattice that holds
+    detected: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {"status": self.status, "effect": self.effect, "signal": self.signal, "params": self.params,
@@ -157,7 +164,7 @@ class Verdict:
                 "confidence": self.confidence, "family": self.family, "nearest": self.nearest,
                 "ambiguous_with": self.ambiguous_with, "reason": self.reason, "calibrated": self.calibrated,
                 "parameter_share": self.parameter_share, "missing_physics_share": self.missing_physics_share,
-                "unexplained_share": self.unexplained_share}
+                "unexplained_share": self.unexplained_share, "detected": self.detected}
 
 
 def _one_or_list(items: list) -> object:
@@ -190,7 +197,7 @@ def _best(fits: Sequence[Fit]) -> tuple[Fit | None, list[Fit]]:
 
 
 def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSummary | None = None,
-           calibration: Any = None) -> Verdict:
+           calibration: Any = None, lattices: Sequence[Lattice] = ()) -> Verdict:
     """The verdict from the baseline's gap on all data and the scored fits.
 
     ``all_data`` and ``shipped_heldout``: the shipped model's baseline;
@@ -198,7 +205,81 @@ def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSum
     (used when accepted). Three hypotheses compete on their held-out score
     against the shipped model (module docstring): the best effect on the
     shipped model, calibration alone, the best effect on the calibrated model.
+    ``lattices``: the readings' lattices (:func:`~valve_emulators.gap.signatures.lattices`);
+    a material one is named beside that verdict (:func:`with_lattices`).
     """
+    v = _decide(all_data, fits, shipped_heldout=shipped_heldout, calibration=calibration)
+    return with_lattices(v, lattices, fits, shipped_heldout, calibration)
+
+
+def with_lattices(v: Verdict, lattices: Sequence[Lattice], fits: Sequence[Fit],
+                  shipped_heldout: GapSummary | None = None, calibration: Any = None) -> Verdict:
+    """``v`` with every material lattice named as ``sensor_quantization`` of its signal.
+
+    A quantised reading is measured in the data, whatever the model's parameters
+    (:mod:`~valve_emulators.gap.signatures`), so a parameter error that no
+    calibration closes does not hide it (the model-based hypotheses score it by
+    the share of the gap it removes, which such an error can swamp):
+
+    * ``explained`` by other effects: the quantiser is added to them (shares unchanged);
+    * ``parameter_error`` or ``unexplained``: ``explained`` by the quantiser; its share of the
+      gap (``missing_physics_share``) from its fit on the baseline the verdict's split uses (the
+      calibrated one when calibration was accepted), confidence ``high`` only when the
+      calibration closes the rest (``parameter_error`` with high confidence);
+    * ``no_significant_gap``: unchanged (the quantiser makes no gap).
+
+    Every lattice that holds is listed in ``detected``, material or not.
+    """
+    v.detected = [lat.to_dict() for lat in lattices if lat.holds]
+    named = set()
+    if v.status == "explained":
+        effs = v.effect if isinstance(v.effect, list) else [v.effect]
+        sigs = v.signal if isinstance(v.signal, list) else [v.signal] * len(effs)
+        named = set(zip(effs, sigs))
+    add = [lat for lat in lattices if lat.material and ("sensor_quantization", lat.signal) not in named]
+    if not add or v.status == "no_significant_gap":
+        return v
+    found = "; ".join(lat.describe() for lat in add) + ": a quantised reading, measured in the data (not fitted)"
+    ids = ["sensor_quantization"] * len(add)
+    sigs_q: list[str | None] = [lat.signal for lat in add]
+    params_q = [{"step": lat.step} for lat in add]
+    if v.status == "explained":
+        m = len(v.effect) if isinstance(v.effect, list) else 1
+
+        def listed(x: object) -> list:
+            return list(x) if m > 1 and isinstance(x, list) else [x] * m if m > 1 else [x]
+
+        v.effect = listed(v.effect) + ids
+        v.signal = listed(v.signal) + sigs_q
+        v.params = listed(v.params) + params_q
+        v.uncertainty = listed(v.uncertainty) + [None] * len(add)
+        v.family = listed(v.family) + ["sensor"] * len(add)
+        v.reason += f"; and {found}"
+        return v
+    on = "calibrated" if v.calibrated else "shipped"
+    ps, ms, us = v.parameter_share, v.missing_physics_share, v.unexplained_share
+    red = None
+    if len(add) == 1 and shipped_heldout is not None:
+        want = [("sensor_quantization", add[0].signal)]
+        q = next((f for f in rank(fits) if f.status == "fitted" and f.heldout is not None and f.fitted_on == on
+                  and [(e.id, e.signal) for e in f.candidate.effects] == want), None)
+        if q is not None:
+            red = q.heldout_reduction
+            e0 = shipped_heldout.excess_gap
+            e1 = calibration.baseline["heldout"].excess_gap if on == "calibrated" else e0
+            ps, ms, us = _shares(e0, e1, q.heldout.excess_gap)
+    conf = "high" if v.status == "parameter_error" and v.confidence == "high" else "low"
+    rest = {"parameter_error": "the rest is parameter error", "unexplained": "the rest of the gap is unexplained"}
+    return Verdict("explained", effect=_one_or_list(ids), signal=_one_or_list(sigs_q), params=_one_or_list(params_q),
+                   uncertainty=None, heldout_reduction=red, confidence=conf, family=_one_or_list(["sensor"] * len(add)),
+                   nearest=v.nearest, calibrated=v.calibrated, parameter_share=ps, missing_physics_share=ms,
+                   unexplained_share=us, detected=v.detected,
+                   reason=f"{found}; {rest[v.status]} ({v.reason})")
+
+
+def _decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSummary | None = None,
+            calibration: Any = None) -> Verdict:
+    """:func:`decide` before the readings' lattices."""
     sig, why = significant(all_data)
     cal = calibration if calibration is not None and calibration.accepted and calibration.baseline else None
     e0 = shipped_heldout.excess_gap if shipped_heldout is not None else 0.0
