@@ -1,9 +1,10 @@
 """Model-free evidence in the readings (valve_emulators.gap.signatures, docs/gap.md "Model-free evidence").
 
 A quantised reading is found from the data's lattice, checked on the held-out
-readings, and named when it is coarse against the noise, whatever parameter
-error the model has: on the perturbed benchmark (independent parameters,
-finer stepping) and against readings quantised here by hand.
+readings, and named when it is coarse against the noise; a zero offset is
+measured where the valve sits at a stop; both whatever parameter error the
+model has: on the perturbed benchmark (independent parameters, finer
+stepping) and against readings quantised or shifted here by hand.
 """
 
 from __future__ import annotations
@@ -14,8 +15,15 @@ import pytest
 from valve_emulators.gap import Diagnosis, benchmark
 from valve_emulators.gap.baseline import Problem
 from valve_emulators.gap.data import Recording, noise_floor, whole
-from valve_emulators.gap.signatures import LATTICE_SHARE, find_lattice, lattice_share, lattices
-from valve_emulators.gap.verdict import Verdict, with_lattices
+from valve_emulators.gap.signatures import (
+    LATTICE_SHARE,
+    find_lattice,
+    lattice_share,
+    lattices,
+    reference_spread,
+    rest_offsets,
+)
+from valve_emulators.gap.verdict import Verdict, with_evidence
 from valve_emulators.models import create
 
 
@@ -98,8 +106,11 @@ def test_continuous_readings_have_no_lattice():
 class _Lat:
     """A stand-in lattice for the verdict's composition."""
 
+    effect = "sensor_quantization"
+
     def __init__(self, signal: str, material: bool = True) -> None:
         self.signal, self.step, self.material, self.holds = signal, 0.01, material, True
+        self.params = {"step": self.step}
 
     def describe(self) -> str:
         return f"{self.signal} on a lattice of {self.step}"
@@ -110,28 +121,28 @@ class _Lat:
 
 def test_the_verdict_names_a_material_lattice_beside_whatever_else_it_found():
     pe = Verdict("parameter_error", confidence="high", calibrated=True, reason="calibration closes 95 %")
-    v = with_lattices(pe, [_Lat("flow")], [])
+    v = with_evidence(pe, [_Lat("flow")], [])
     assert (v.status, v.effect, v.signal, v.confidence, v.params) == (
         "explained", "sensor_quantization", "flow", "high", {"step": 0.01})
     assert "the rest is parameter error" in v.reason and v.detected == [_Lat("flow").to_dict()]
-    un = with_lattices(Verdict("unexplained", reason="no candidate"), [_Lat("flow")], [])
+    un = with_evidence(Verdict("unexplained", reason="no candidate"), [_Lat("flow")], [])
     assert (un.status, un.effect, un.confidence) == ("explained", "sensor_quantization", "low")
     one = Verdict("explained", effect="input_lag", signal=None, params={"tau": 0.01}, uncertainty={"tau": 1e-3},
                   family="actuation", confidence="high", reason="lag")
-    both = with_lattices(one, [_Lat("flow")], [])
+    both = with_evidence(one, [_Lat("flow")], [])
     assert both.effect == ["input_lag", "sensor_quantization"] and both.signal == [None, "flow"]
     assert both.params == [{"tau": 0.01}, {"step": 0.01}] and both.uncertainty == [{"tau": 1e-3}, None]
     assert both.family == ["actuation", "sensor"] and both.confidence == "high"
     pair = Verdict("explained", effect=["input_lag", "sensor_gain"], signal=[None, "flow"], params=[{}, {}],
                    uncertainty=[None, None], family=["actuation", "sensor"], confidence="low")
-    three = with_lattices(pair, [_Lat("flow")], [])
+    three = with_evidence(pair, [_Lat("flow")], [])
     assert three.effect == ["input_lag", "sensor_gain", "sensor_quantization"]
     assert len(three.signal) == len(three.params) == len(three.uncertainty) == len(three.family) == 3
     # already named on that signal, not material, or no gap: unchanged
     named = Verdict("explained", effect="sensor_quantization", signal="flow", params={"step": 0.01})
-    assert with_lattices(named, [_Lat("flow")], []).effect == "sensor_quantization"
-    assert with_lattices(Verdict("unexplained"), [_Lat("flow", material=False)], []).status == "unexplained"
-    quiet = with_lattices(Verdict("no_significant_gap"), [_Lat("flow")], [])
+    assert with_evidence(named, [_Lat("flow")], []).effect == "sensor_quantization"
+    assert with_evidence(Verdict("unexplained"), [_Lat("flow", material=False)], []).status == "unexplained"
+    quiet = with_evidence(Verdict("no_significant_gap"), [_Lat("flow")], [])
     assert quiet.status == "no_significant_gap" and quiet.detected
 
 
@@ -149,4 +160,63 @@ def test_a_quantised_engine_valve_lift_is_named_under_parameter_error():
     doc = diag.to_dict()
     (lat,) = doc["signatures"]["lattices"]
     assert lat["material"] and lat["step"] == pytest.approx(vals["step"], rel=1e-6)
-    assert doc["verdict"]["detected"] == [lat]
+    assert lat in doc["verdict"]["detected"]
+    # its rest windows hold an offset within the seat's spread: listed, not named
+    assert [o["material"] for o in doc["signatures"]["rest_offsets"]] == [False]
+
+
+# -- a zero offset at a stop ------------------------------------------------------------------------
+def _brake_problem(index: int, shift=None) -> tuple[benchmark.PerturbedCase, Problem]:
+    case = benchmark.perturbed_cases("brake_valve", index + 1, 2026)[index]
+    recs = [case.train, case.heldout]
+    if shift is not None:
+        recs = [Recording(r.name, r.rate_hz, r.time, r.inputs, {s: v + shift[k] for s, v in r.measured.items()},
+                          r.noise, []) for k, r in enumerate(recs)]
+    return case, Problem(create("brake_valve"), [whole(recs[0], "train")], [whole(recs[1], "heldout")])
+
+
+def test_the_exhausted_brake_valve_is_a_stop_its_reference_no_parameter_moves():
+    """At rest the delivery chamber is exhausted to ambient: every pool parameter at its bounds, a 5 % pedal
+    nudge (inside the free travel) and every modelled physics effect leave it within 1e-4 of the range; the
+    servo valve's null is no stop (a 5 % current nudge moves its load flow by ~10 % of the range)."""
+    _, pb = _brake_problem(0)
+    assert reference_spread(pb, "delivery_pressure") < 1e-4
+    case = benchmark.perturbed_cases("servo_valve", 1, 2026)[0]
+    pb_s = Problem(create("servo_valve"), [whole(case.train, "train")], [whole(case.heldout, "heldout")])
+    assert reference_spread(pb_s, "load_flow") > 0.05
+
+
+@pytest.mark.parametrize("index", [0, 4, 5])
+def test_no_offset_is_named_at_a_stop_under_parameter_error_or_an_unmodelled_exhaust(index):
+    """Perturbed brake cases 0 and 5 (parameter error only) and 4 (a restricted exhaust, out of the catalogue)."""
+    case, pb = _brake_problem(index)
+    assert case.truth.kind in ("parameters", "outside")
+    (off,) = rest_offsets(pb)
+    assert off.windows >= 2 and off.windows_heldout >= 1 and off.holds
+    assert not off.material and abs(off.offset) < 1e-3 * off.range
+
+
+def test_an_offset_added_to_the_readings_is_measured_at_the_stops():
+    _, pb0 = _brake_problem(0)
+    rng = pb0.ranges["delivery_pressure"]
+    _, pb = _brake_problem(0, shift=(0.01 * rng, 0.01 * rng))
+    (off,) = rest_offsets(pb)
+    assert off.material and off.offset == pytest.approx(0.01 * off.range, rel=0.02)
+    assert off.offset_heldout == pytest.approx(off.offset, rel=0.05)
+    # another offset on the held-out recording: not one sensor's zero, not named
+    _, pb2 = _brake_problem(0, shift=(0.01 * rng, -0.01 * rng))
+    (off2,) = rest_offsets(pb2)
+    assert not off2.holds and not off2.material
+
+
+def test_a_brake_pressure_sensor_offset_is_named_under_parameter_error():
+    """Perturbed brake case 3 (seed 2026): its delivery-pressure sensor reads 0.8 % of the range low beside a
+    parameter error of every physical parameter; `unexplained` without the rest windows."""
+    case = benchmark.perturbed_cases("brake_valve", 4, 2026)[3]
+    assert case.truth.label == "sensor_offset"
+    diag = Diagnosis(create("brake_valve")).fit(case.train, case.heldout)
+    v = diag.verdict_
+    named = v.effect if isinstance(v.effect, list) else [v.effect]
+    assert v.status == "explained" and "sensor_offset" in named
+    (off,) = diag.to_dict()["signatures"]["rest_offsets"]
+    assert off["material"] and off["offset"] < 0

@@ -115,10 +115,10 @@ def run(args: argparse.Namespace) -> int:
             for n, s, f in zip(bi.names, bi.seconds, bi.forgets)))
     print(f"baseline held-out gap {base.gap:.2%} of range (excess over noise {base.excess_gap:.2%})")
     print(f"calibration {diag.calibration_.status}: {diag.calibration_.reason}")
-    for lat in diag.lattices_:
-        if lat.holds:
-            print(f"in the data ({'material' if lat.material else 'finer than the noise: not named'}): "
-                  f"{lat.describe()}")
+    for ev in diag.evidence_:
+        if ev.holds:
+            print(f"in the data ({ev.effect}, {'named' if ev.material else 'within the noise: not named'}): "
+                  f"{ev.describe()}")
     for loc in diag.localization_:
         if loc["kind"] == "regime":
             print(f"  {loc['regime']:>12s}: {loc['share']:6.1%} of the residual in "

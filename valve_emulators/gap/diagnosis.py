@@ -35,7 +35,7 @@ from .data import Block, Recording, split, whole
 from .effects import Effect, catalogue
 from .fitting import Candidate, Evaluator, Fit, Progress, fit_all
 from .history import KINDS, REST, BurnIn, HistoryChoice, burn_in, choose
-from .signatures import Lattice, lattices
+from .signatures import Evidence, Lattice, RestOffset, evidence
 from .verdict import PAIR_TRIGGER, Verdict, decide, rank, reduction, score, significant
 
 SCHEMA = "valve_emulators.gap/2"
@@ -139,8 +139,8 @@ class Diagnosis:
         if self.history_.kind != pb.history:
             pb = Problem(self.model, *blocks, rate_hz=self.rate_hz, history=self.history_.kind)
         self.shipped_problem_ = pb
-        # model-free evidence: a lattice in the readings is measured, not fitted
-        self.lattices_: list[Lattice] = lattices(pb)
+        # model-free evidence: a lattice in the readings, an offset at a stop: measured, not fitted
+        self.evidence_: list[Evidence] = evidence(pb)
         t_base = time.perf_counter()
         self.baseline_ = {
             "train": pb.summary(pb.baseline_residuals(pb.train)),
@@ -213,7 +213,7 @@ class Diagnosis:
         self.candidates_ = rank(fits)
         self.verdict_: Verdict = decide(self.baseline_["all"], self.candidates_,
                                         shipped_heldout=self.baseline_["heldout"], calibration=self.calibration_,
-                                        lattices=self.lattices_)
+                                        evidence=self.evidence_)
         t_end = time.perf_counter()
         self.timing_ = {"total_s": t_end - t_start, "baseline_s": t_base - t_start,
                         "localization_s": t_cal - t_base, "calibration_s": t_cal_end - t_cal, "fit_s": t_end - t_fit,
@@ -430,7 +430,8 @@ class Diagnosis:
                         "burn_in": self.burn_in_.to_dict() if self.burn_in_ is not None else None},
             "calibration": self.calibration_.to_dict(),
             "localization": self.localization_,
-            "signatures": {"lattices": [lat.to_dict() for lat in self.lattices_]},
+            "signatures": {"lattices": [e.to_dict() for e in self.evidence_ if isinstance(e, Lattice)],
+                           "rest_offsets": [e.to_dict() for e in self.evidence_ if isinstance(e, RestOffset)]},
             "candidates": cands,
             "skipped": self.skipped_,
             "pairs_tried": self.pairs_tried_,

@@ -55,7 +55,8 @@ def ramp_s(model: ValveModel) -> float:
     return float(model.settle_time)
 
 
-def _command_columns(model: ValveModel) -> list[int]:
+def command_columns(model: ValveModel) -> list[int]:
+    """Columns of the command inputs (``command_inputs``; the first input where none are declared)."""
     names = model.input_names()
     cmds = [n for n in getattr(model, "command_inputs", ()) if n in names] or [names[0]]
     return [names.index(n) for n in cmds]
@@ -66,7 +67,7 @@ def _lead_start(model: ValveModel, kind: str, inputs: np.ndarray) -> np.ndarray:
     to the declared minimum (``from_below``), the recording's highest value (``from_above``) or the
     declared maximum (``from_full``; the recording's extreme where a limit is not declared)."""
     start = np.asarray(inputs[0], dtype=np.float64).copy()
-    for j in _command_columns(model):
+    for j in command_columns(model):
         sig = model.inputs[j]
         col = inputs[:, j]
         if kind == "from_below":

@@ -55,9 +55,10 @@ effect (or pair) fitted *jointly* with every pool parameter
 its ``score_shipped`` counting the effective parameters and subtracting the
 prior cost, as the calibration alone's score does.
 
-A quantised reading is measured in the data, not fitted
-(:mod:`~valve_emulators.gap.signatures`): a material lattice names
-``sensor_quantization`` beside the verdict above (:func:`with_lattices`).
+A quantised reading and a zero offset at a stop are measured in the data,
+not fitted (:mod:`~valve_emulators.gap.signatures`): material evidence names
+``sensor_quantization`` / ``sensor_offset`` beside the verdict above
+(:func:`with_evidence`).
 
 Every verdict splits the shipped model's held-out excess gap ``E0`` into
 ``parameter_share = (E0 - E1) / E0`` (closed by calibration, ``E1`` the
@@ -76,7 +77,7 @@ import numpy as np
 
 from .baseline import GapSummary
 from .fitting import Fit
-from .signatures import Lattice
+from .signatures import Evidence
 
 #: baseline RMS / noise floor below which a gap is noise
 NOISE_RATIO = 1.2
@@ -154,7 +155,7 @@ class Verdict:
     calibrated: bool = False  # the candidates were fitted on a calibrated model
     #: the chosen effect's reduction against the shipped baseline (explained only)
     heldout_reduction_shipped: float | None = None
-    #: model-free evidence in the readings (:mod:`~valve_emulators.gap.signatures`): every lattice that holds
+    #: model-free evidence in the readings (:mod:`~valve_emulators.gap.signatures`): every piece that holds
     detected: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
@@ -197,7 +198,7 @@ def _best(fits: Sequence[Fit]) -> tuple[Fit | None, list[Fit]]:
 
 
 def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSummary | None = None,
-           calibration: Any = None, lattices: Sequence[Lattice] = ()) -> Verdict:
+           calibration: Any = None, evidence: Sequence[Evidence] = ()) -> Verdict:
     """The verdict from the baseline's gap on all data and the scored fits.
 
     ``all_data`` and ``shipped_heldout``: the shipped model's baseline;
@@ -205,44 +206,45 @@ def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSum
     (used when accepted). Three hypotheses compete on their held-out score
     against the shipped model (module docstring): the best effect on the
     shipped model, calibration alone, the best effect on the calibrated model.
-    ``lattices``: the readings' lattices (:func:`~valve_emulators.gap.signatures.lattices`);
-    a material one is named beside that verdict (:func:`with_lattices`).
+    ``evidence``: model-free evidence in the readings (:func:`~valve_emulators.gap.signatures.evidence`);
+    a material piece is named beside that verdict (:func:`with_evidence`).
     """
     v = _decide(all_data, fits, shipped_heldout=shipped_heldout, calibration=calibration)
-    return with_lattices(v, lattices, fits, shipped_heldout, calibration)
+    return with_evidence(v, evidence, fits, shipped_heldout, calibration)
 
 
-def with_lattices(v: Verdict, lattices: Sequence[Lattice], fits: Sequence[Fit],
+def with_evidence(v: Verdict, evidence: Sequence[Evidence], fits: Sequence[Fit],
                   shipped_heldout: GapSummary | None = None, calibration: Any = None) -> Verdict:
-    """``v`` with every material lattice named as ``sensor_quantization`` of its signal.
+    """``v`` with every material piece of model-free evidence named as its effect on its signal.
 
-    A quantised reading is measured in the data, whatever the model's parameters
+    A lattice in the readings (``sensor_quantization``) and an offset at a stop
+    (``sensor_offset``) are measured in the data, whatever the model's parameters
     (:mod:`~valve_emulators.gap.signatures`), so a parameter error that no
-    calibration closes does not hide it (the model-based hypotheses score it by
-    the share of the gap it removes, which such an error can swamp):
+    calibration closes does not hide them (the model-based hypotheses score an
+    effect by the share of the gap it removes, which such an error can swamp):
 
-    * ``explained`` by other effects: the quantiser is added to them (shares unchanged);
-    * ``parameter_error`` or ``unexplained``: ``explained`` by the quantiser; its share of the
-      gap (``missing_physics_share``) from its fit on the baseline the verdict's split uses (the
-      calibrated one when calibration was accepted), confidence ``high`` only when the
+    * ``explained`` by other effects: the evidence is added to them (shares unchanged);
+    * ``parameter_error`` or ``unexplained``: ``explained`` by the evidence; its share of the
+      gap (``missing_physics_share``) from its effect's fit on the baseline the verdict's split
+      uses (the calibrated one when calibration was accepted), confidence ``high`` only when the
       calibration closes the rest (``parameter_error`` with high confidence);
-    * ``no_significant_gap``: unchanged (the quantiser makes no gap).
+    * ``no_significant_gap``: unchanged (the evidence makes no gap worth naming).
 
-    Every lattice that holds is listed in ``detected``, material or not.
+    Every piece that holds is listed in ``detected``, material or not.
     """
-    v.detected = [lat.to_dict() for lat in lattices if lat.holds]
+    v.detected = [e.to_dict() for e in evidence if e.holds]
     named = set()
     if v.status == "explained":
         effs = v.effect if isinstance(v.effect, list) else [v.effect]
         sigs = v.signal if isinstance(v.signal, list) else [v.signal] * len(effs)
         named = set(zip(effs, sigs))
-    add = [lat for lat in lattices if lat.material and ("sensor_quantization", lat.signal) not in named]
+    add = [e for e in evidence if e.material and (e.effect, e.signal) not in named]
     if not add or v.status == "no_significant_gap":
         return v
-    found = "; ".join(lat.describe() for lat in add) + ": a quantised reading, measured in the data (not fitted)"
-    ids = ["sensor_quantization"] * len(add)
-    sigs_q: list[str | None] = [lat.signal for lat in add]
-    params_q = [{"step": lat.step} for lat in add]
+    found = "; ".join(e.describe() for e in add) + ": measured in the data (not fitted)"
+    ids = [e.effect for e in add]
+    sigs_q: list[str | None] = [e.signal for e in add]
+    params_q = [e.params for e in add]
     if v.status == "explained":
         m = len(v.effect) if isinstance(v.effect, list) else 1
 
@@ -260,7 +262,7 @@ def with_lattices(v: Verdict, lattices: Sequence[Lattice], fits: Sequence[Fit],
     ps, ms, us = v.parameter_share, v.missing_physics_share, v.unexplained_share
     red = None
     if len(add) == 1 and shipped_heldout is not None:
-        want = [("sensor_quantization", add[0].signal)]
+        want = [(add[0].effect, add[0].signal)]
         q = next((f for f in rank(fits) if f.status == "fitted" and f.heldout is not None and f.fitted_on == on
                   and [(e.id, e.signal) for e in f.candidate.effects] == want), None)
         if q is not None:
