@@ -9,6 +9,8 @@ stepping) and against readings quantised or shifted here by hand.
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -120,12 +122,14 @@ class _Lat:
 
 
 def test_the_verdict_names_a_material_lattice_beside_whatever_else_it_found():
-    pe = Verdict("parameter_error", confidence="high", calibrated=True, reason="calibration closes 95 %")
+    pe = Verdict("parameter_error", confidence="high", calibrated=True, reason="calibration closes 95 %",
+                 parameter_share=0.95, missing_physics_share=0.0, unexplained_share=0.05)
     v = with_evidence(pe, [_Lat("flow")], [])
     assert (v.status, v.effect, v.signal, v.confidence, v.params) == (
         "explained", "sensor_quantization", "flow", "high", {"step": 0.01})
     assert "the rest is parameter error" in v.reason and v.detected == [_Lat("flow").to_dict()]
-    un = with_evidence(Verdict("unexplained", reason="no candidate"), [_Lat("flow")], [])
+    un = with_evidence(Verdict("unexplained", reason="no candidate", parameter_share=0.3, missing_physics_share=0.0,
+                               unexplained_share=0.7), [_Lat("flow")], [])
     assert (un.status, un.effect, un.confidence) == ("explained", "sensor_quantization", "low")
     one = Verdict("explained", effect="input_lag", signal=None, params={"tau": 0.01}, uncertainty={"tau": 1e-3},
                   family="actuation", confidence="high", reason="lag")
@@ -144,6 +148,34 @@ def test_the_verdict_names_a_material_lattice_beside_whatever_else_it_found():
     assert with_evidence(Verdict("unexplained"), [_Lat("flow", material=False)], []).status == "unexplained"
     quiet = with_evidence(Verdict("no_significant_gap"), [_Lat("flow")], [])
     assert quiet.status == "no_significant_gap" and quiet.detected
+
+
+class _Off(_Lat):
+    effect = "sensor_offset"
+
+    def __init__(self, signal: str) -> None:
+        super().__init__(signal)
+        self.params = {"offset": 0.02}
+
+
+def test_an_offset_taken_off_the_readings_is_named_with_the_share_of_the_gap_it_closed():
+    """The readings were corrected before every hypothesis: the shares are of the raw (uncorrected) gap."""
+    raw, corrected = SimpleNamespace(excess_gap=0.05), SimpleNamespace(excess_gap=0.01)
+    # the offset was the whole gap: the corrected readings match to the noise floor
+    v = with_evidence(Verdict("no_significant_gap"), [_Off("p")], [], corrected, None, raw)
+    assert (v.status, v.effect, v.params, v.confidence) == ("explained", "sensor_offset", {"offset": 0.02}, "high")
+    assert v.missing_physics_share == pytest.approx(0.8) and v.heldout_reduction == pytest.approx(0.8)
+    assert v.parameter_share + v.missing_physics_share + v.unexplained_share == pytest.approx(1.0)
+    # beside parameter error: every share scaled to the raw gap
+    pe = Verdict("parameter_error", confidence="high", calibrated=True, parameter_share=0.75,
+                 missing_physics_share=0.0, unexplained_share=0.25)
+    v = with_evidence(pe, [_Off("p")], [], corrected, None, raw)
+    assert (v.parameter_share, v.missing_physics_share, v.unexplained_share) == pytest.approx((0.15, 0.8, 0.05))
+    assert v.confidence == "high" and "the rest is parameter error" in v.reason
+    # the offset taken off opens the gap (the model departs the other way): it closes nothing
+    v = with_evidence(Verdict("unexplained", parameter_share=0.0, missing_physics_share=0.0, unexplained_share=1.0),
+                      [_Off("p")], [], raw, None, corrected)
+    assert v.missing_physics_share == 0.0 and v.confidence == "low" and "opens" in v.reason
 
 
 def test_a_quantised_engine_valve_lift_is_named_under_parameter_error():

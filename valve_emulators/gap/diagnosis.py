@@ -45,6 +45,25 @@ PAIR_POOL = 3
 JOINT_POOL = 3
 
 
+def _without_offsets(blocks: tuple[list[Block], list[Block]],
+                     offsets: Sequence[RestOffset]) -> tuple[list[Block], list[Block]]:
+    """``blocks`` on recordings whose readings have each measured offset taken off (the offset is the
+    sensor's: measured at a stop, :mod:`~valve_emulators.gap.signatures`); blocks of one recording share
+    its corrected copy, noise floors are unchanged."""
+    by_signal = {o.signal: o.offset for o in offsets}
+    copies: dict[int, Recording] = {}
+
+    def fixed(rec: Recording) -> Recording:
+        if id(rec) not in copies:
+            meas = {s: v - by_signal[s] if s in by_signal else v for s, v in rec.measured.items()}
+            notes = rec.notes + [f"{s}: measured offset {by_signal[s]:.6g} taken off (at a stop)"
+                                 for s in rec.measured if s in by_signal]
+            copies[id(rec)] = dataclasses.replace(rec, measured=meas, notes=notes)
+        return copies[id(rec)]
+
+    return tuple([dataclasses.replace(b, recording=fixed(b.recording)) for b in group] for group in blocks)
+
+
 def _fitted_singles(fits: Sequence[Fit]) -> list[Fit]:
     """The fitted and scored single-effect fits of ``fits``, best first."""
     return [f for f in rank(fits) if f.status == "fitted" and f.score is not None and len(f.candidate.effects) == 1]
@@ -135,12 +154,21 @@ class Diagnosis:
         if self.burn_in_ is not None and any(self.burn_in_.ticks):
             blocks = tuple([self._after_burn_in(b, pb) for b in group] for group in blocks)
             pb = Problem(self.model, *blocks, rate_hz=self.rate_hz, history=first)
+        # model-free evidence: a lattice in the readings, an offset at a stop: measured, not fitted
+        self.evidence_: list[Evidence] = evidence(pb)
+        # a measured zero offset is the sensor's, whatever the model: every hypothesis sees readings without it
+        self.corrected_: list[RestOffset] = [e for e in self.evidence_ if isinstance(e, RestOffset) and e.material]
+        self.raw_baseline_: dict[str, GapSummary] | None = None
+        if self.corrected_:
+            self.raw_baseline_ = {"train": pb.summary(pb.baseline_residuals(pb.train)),
+                                  "heldout": pb.summary(pb.baseline_residuals(pb.heldout)),
+                                  "all": pb.summary(pb.baseline_residuals(pb.blocks))}
+            blocks = _without_offsets(blocks, self.corrected_)
+            pb = Problem(self.model, *blocks, rate_hz=self.rate_hz, history=first)
         self.history_: HistoryChoice = self._history(pb)
         if self.history_.kind != pb.history:
             pb = Problem(self.model, *blocks, rate_hz=self.rate_hz, history=self.history_.kind)
         self.shipped_problem_ = pb
-        # model-free evidence: a lattice in the readings, an offset at a stop: measured, not fitted
-        self.evidence_: list[Evidence] = evidence(pb)
         t_base = time.perf_counter()
         self.baseline_ = {
             "train": pb.summary(pb.baseline_residuals(pb.train)),
@@ -213,7 +241,8 @@ class Diagnosis:
         self.candidates_ = rank(fits)
         self.verdict_: Verdict = decide(self.baseline_["all"], self.candidates_,
                                         shipped_heldout=self.baseline_["heldout"], calibration=self.calibration_,
-                                        evidence=self.evidence_)
+                                        evidence=self.evidence_,
+                                        raw_heldout=self.raw_baseline_["heldout"] if self.raw_baseline_ else None)
         t_end = time.perf_counter()
         self.timing_ = {"total_s": t_end - t_start, "baseline_s": t_base - t_start,
                         "localization_s": t_cal - t_base, "calibration_s": t_cal_end - t_cal, "fit_s": t_end - t_fit,
@@ -408,6 +437,7 @@ class Diagnosis:
             })
         recs = {r.name: r.notes for r in pb.recordings}
         cb = self.calibration_.baseline if self.calibration_.accepted else None
+        raw = self.raw_baseline_
         return {
             "schema": SCHEMA,
             "valve": self.model.name,
@@ -420,6 +450,9 @@ class Diagnosis:
                 "train_gap": base["train"].gap, "all_gap": base["all"].gap,
                 "train": summ(base["train"]), "heldout": summ(base["heldout"]), "all": summ(base["all"]),
                 "heldout_effective_samples": self.heldout_effective_samples_,
+                "raw": ({"gap": raw["heldout"].gap, "excess_gap": raw["heldout"].excess_gap,
+                         "train": summ(raw["train"]), "heldout": summ(raw["heldout"]), "all": summ(raw["all"])}
+                        if raw else None),
                 "calibrated": ({"gap": cb["heldout"].gap, "excess_gap": cb["heldout"].excess_gap,
                                 "train_gap": cb["train"].gap, "all_gap": cb["all"].gap, "train": summ(cb["train"]),
                                 "heldout": summ(cb["heldout"]), "all": summ(cb["all"])} if cb else None),
@@ -431,7 +464,8 @@ class Diagnosis:
             "calibration": self.calibration_.to_dict(),
             "localization": self.localization_,
             "signatures": {"lattices": [e.to_dict() for e in self.evidence_ if isinstance(e, Lattice)],
-                           "rest_offsets": [e.to_dict() for e in self.evidence_ if isinstance(e, RestOffset)]},
+                           "rest_offsets": [e.to_dict() for e in self.evidence_ if isinstance(e, RestOffset)],
+                           "corrected": [{"signal": o.signal, "offset": o.offset} for o in self.corrected_]},
             "candidates": cands,
             "skipped": self.skipped_,
             "pairs_tried": self.pairs_tried_,

@@ -189,10 +189,24 @@ def write_report(diag: Diagnosis, directory: str | Path) -> list[Path]:
         lines += ["", "Split of the shipped model's held-out excess gap: parameter error (closed by calibration) "
                   f"{_pct(v['parameter_share'])}, missing physics (closed by the named effect beyond it) "
                   f"{_pct(v['missing_physics_share'])}, unexplained {_pct(v['unexplained_share'])}."]
-    lats = [lat for lat in doc.get("signatures", {}).get("lattices", []) if lat["holds"]]
+    sig = doc.get("signatures", {})
+    lats = [lat for lat in sig.get("lattices", []) if lat["holds"]]
+    offs = sig.get("rest_offsets", [])
+    if lats or offs:
+        lines += ["", "## Model-free evidence", ""]
+    if offs:
+        lines += ["Readings where the valve sits at a stop (its reference checked against parameter error, input "
+                  "nudges and the catalogue's physics; a sensor's zero offset when named):", "",
+                  "| signal | reference | spread | offset, train (windows) | offset, held-out (windows) | named |",
+                  "|---|---|---|---|---|---|"]
+        for o in offs:
+            held = (f"{_num(o['offset_heldout'])} ({o['windows_heldout']})" if o["offset_heldout"] is not None
+                    else "-")
+            lines.append(f"| {o['signal']} | {_num(o['reference'])} | {_pct(o['spread'])} | {_num(o['offset'])} "
+                         f"({o['windows']}) | {held} | {'yes' if o['material'] else 'no'} |")
+        lines.append("")
     if lats:
-        lines += ["", "## Model-free evidence", "",
-                  "Readings on a lattice (a quantised sensor or bus signal, found in the data, not fitted; named "
+        lines += ["Readings on a lattice (a quantised sensor or bus signal, found in the data, not fitted; named "
                   "when its error, step / sqrt 12, exceeds the noise floor):", "",
                   "| signal | step | levels | on it (train / held-out) | step / sqrt 12 | noise floor | named |",
                   "|---|---|---|---|---|---|---|"]

@@ -198,7 +198,8 @@ def _best(fits: Sequence[Fit]) -> tuple[Fit | None, list[Fit]]:
 
 
 def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSummary | None = None,
-           calibration: Any = None, evidence: Sequence[Evidence] = ()) -> Verdict:
+           calibration: Any = None, evidence: Sequence[Evidence] = (),
+           raw_heldout: GapSummary | None = None) -> Verdict:
     """The verdict from the baseline's gap on all data and the scored fits.
 
     ``all_data`` and ``shipped_heldout``: the shipped model's baseline;
@@ -207,29 +208,38 @@ def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSum
     against the shipped model (module docstring): the best effect on the
     shipped model, calibration alone, the best effect on the calibrated model.
     ``evidence``: model-free evidence in the readings (:func:`~valve_emulators.gap.signatures.evidence`);
-    a material piece is named beside that verdict (:func:`with_evidence`).
+    a material piece is named beside that verdict (:func:`with_evidence`); ``raw_heldout``: the
+    shipped model's held-out gap before a measured offset was taken off the readings.
     """
     v = _decide(all_data, fits, shipped_heldout=shipped_heldout, calibration=calibration)
-    return with_evidence(v, evidence, fits, shipped_heldout, calibration)
+    return with_evidence(v, evidence, fits, shipped_heldout, calibration, raw_heldout)
 
 
 def with_evidence(v: Verdict, evidence: Sequence[Evidence], fits: Sequence[Fit],
-                  shipped_heldout: GapSummary | None = None, calibration: Any = None) -> Verdict:
+                  shipped_heldout: GapSummary | None = None, calibration: Any = None,
+                  raw_heldout: GapSummary | None = None) -> Verdict:
     """``v`` with every material piece of model-free evidence named as its effect on its signal.
 
     A lattice in the readings (``sensor_quantization``) and an offset at a stop
     (``sensor_offset``) are measured in the data, whatever the model's parameters
     (:mod:`~valve_emulators.gap.signatures`), so a parameter error that no
     calibration closes does not hide them (the model-based hypotheses score an
-    effect by the share of the gap it removes, which such an error can swamp):
+    effect by the share of the gap it removes, which such an error can swamp).
+    A material offset has been taken off the readings before every hypothesis
+    (``raw_heldout``: the shipped model's held-out gap on the readings with it):
+    its share of the gap is what taking it off closed on the held-out data, and
+    every other share is scaled to the raw gap.
 
-    * ``explained`` by other effects: the evidence is added to them (shares unchanged);
-    * ``parameter_error`` or ``unexplained``: ``explained`` by the evidence; its share of the
-      gap (``missing_physics_share``) from its effect's fit on the baseline the verdict's split
-      uses (the calibrated one when calibration was accepted), confidence ``high`` only when the
-      calibration closes the rest (``parameter_error`` with high confidence);
-    * ``no_significant_gap``: unchanged (the evidence makes no gap worth naming).
+    * ``explained`` by other effects: the evidence is added to them;
+    * ``parameter_error`` or ``unexplained``: ``explained`` by the evidence; a lattice's share of the
+      gap from its effect's fit on the baseline the verdict's split uses (the calibrated one when
+      calibration was accepted);
+    * ``no_significant_gap``: unchanged, unless an offset taken off was the gap: then ``explained``
+      by it.
 
+    Confidence ``high`` for a verdict the evidence makes when what is left unexplained is at most
+    ``1 - HIGH_CONFIDENCE`` of the gap or matches to the noise floor, else ``low``; an ``explained``
+    verdict keeps its own.
     Every piece that holds is listed in ``detected``, material or not.
     """
     v.detected = [e.to_dict() for e in evidence if e.holds]
@@ -239,9 +249,21 @@ def with_evidence(v: Verdict, evidence: Sequence[Evidence], fits: Sequence[Fit],
         sigs = v.signal if isinstance(v.signal, list) else [v.signal] * len(effs)
         named = set(zip(effs, sigs))
     add = [e for e in evidence if e.material and (e.effect, e.signal) not in named]
-    if not add or v.status == "no_significant_gap":
+    applied = raw_heldout is not None and any(e.effect == "sensor_offset" for e in add)
+    if not add or (v.status == "no_significant_gap" and not applied):
         return v
+    e0 = shipped_heldout.excess_gap if shipped_heldout is not None else 0.0
+    e_raw = raw_heldout.excess_gap if raw_heldout is not None else e0
+    scale = min(e0 / e_raw, 1.0) if e_raw > 0 else 1.0
+    taken = 1.0 - scale if applied else 0.0  # the offsets' share of the raw held-out excess gap
+
+    def scaled(x: float | None) -> float | None:
+        return None if x is None else x * scale
+
     found = "; ".join(e.describe() for e in add) + ": measured in the data (not fitted)"
+    if applied:
+        found += (f"; with the offset taken off the shipped model's held-out excess gap is {e0:.2%} of the range "
+                  f"({e_raw:.2%} with it: {'closes' if e0 <= e_raw else 'opens'} {abs(e_raw - e0) / e_raw:.0%})")
     ids = [e.effect for e in add]
     sigs_q: list[str | None] = [e.signal for e in add]
     params_q = [e.params for e in add]
@@ -257,21 +279,29 @@ def with_evidence(v: Verdict, evidence: Sequence[Evidence], fits: Sequence[Fit],
         v.uncertainty = listed(v.uncertainty) + [None] * len(add)
         v.family = listed(v.family) + ["sensor"] * len(add)
         v.reason += f"; and {found}"
+        if applied and v.parameter_share is not None:
+            v.parameter_share, v.unexplained_share = scaled(v.parameter_share), scaled(v.unexplained_share)
+            v.missing_physics_share = scaled(v.missing_physics_share) + taken
         return v
     on = "calibrated" if v.calibrated else "shipped"
-    ps, ms, us = v.parameter_share, v.missing_physics_share, v.unexplained_share
-    red = None
-    if len(add) == 1 and shipped_heldout is not None:
-        want = [(add[0].effect, add[0].signal)]
+    if v.parameter_share is None:  # no_significant_gap (or no shares): the rest is the whole corrected gap
+        ps, ms, us = 0.0, 0.0, 1.0
+    else:
+        ps, ms, us = v.parameter_share, v.missing_physics_share, v.unexplained_share
+    red = taken if applied else None
+    lattice = [e for e in add if e.effect != "sensor_offset"]
+    if len(lattice) == 1 and shipped_heldout is not None and v.status != "no_significant_gap":
+        want = [(lattice[0].effect, lattice[0].signal)]
         q = next((f for f in rank(fits) if f.status == "fitted" and f.heldout is not None and f.fitted_on == on
                   and [(e.id, e.signal) for e in f.candidate.effects] == want), None)
         if q is not None:
-            red = q.heldout_reduction
-            e0 = shipped_heldout.excess_gap
             e1 = calibration.baseline["heldout"].excess_gap if on == "calibrated" else e0
             ps, ms, us = _shares(e0, e1, q.heldout.excess_gap)
-    conf = "high" if v.status == "parameter_error" and v.confidence == "high" else "low"
-    rest = {"parameter_error": "the rest is parameter error", "unexplained": "the rest of the gap is unexplained"}
+            red = q.heldout_reduction if not applied else red
+    ps, ms, us = ps * scale, ms * scale + taken, us * scale
+    conf = "high" if v.status == "no_significant_gap" or us <= 1.0 - HIGH_CONFIDENCE else "low"
+    rest = {"parameter_error": "the rest is parameter error", "unexplained": "the rest of the gap is unexplained",
+            "no_significant_gap": "the rest matches to the noise floor"}
     return Verdict("explained", effect=_one_or_list(ids), signal=_one_or_list(sigs_q), params=_one_or_list(params_q),
                    uncertainty=None, heldout_reduction=red, confidence=conf, family=_one_or_list(["sensor"] * len(add)),
                    nearest=v.nearest, calibrated=v.calibrated, parameter_share=ps, missing_physics_share=ms,
