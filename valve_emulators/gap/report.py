@@ -204,8 +204,8 @@ def write_report(diag: Diagnosis, directory: str | Path) -> list[Path]:
                     else "-")
             lines.append(f"| {o['signal']} | {_num(o['reference'])} | {_pct(o['spread'])} | {_num(o['offset'])} "
                          f"({o['windows']}) | {held} | {'yes' if o['material'] else 'no'} |")
-        lines.append("")
     if lats:
+        lines += [""] if offs else []
         lines += ["Readings on a lattice (a quantised sensor or bus signal, found in the data, not fitted; named "
                   "when its error, step / sqrt 12, exceeds the noise floor):", "",
                   "| signal | step | levels | on it (train / held-out) | step / sqrt 12 | noise floor | named |",
