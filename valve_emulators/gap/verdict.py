@@ -311,7 +311,7 @@ def with_evidence(v: Verdict, evidence: Sequence[Evidence], fits: Sequence[Fit],
 
 def _decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSummary | None = None,
             calibration: Any = None) -> Verdict:
-    """:func:`decide` before the readings' lattices."""
+    """:func:`decide` before the model-free evidence (:func:`with_evidence`)."""
     sig, why = significant(all_data)
     cal = calibration if calibration is not None and calibration.accepted and calibration.baseline else None
     e0 = shipped_heldout.excess_gap if shipped_heldout is not None else 0.0
