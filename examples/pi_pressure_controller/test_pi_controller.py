@@ -33,7 +33,14 @@ def controller(valve):
     node = PressureController(context=context, namespace=valve.namespace)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, daemon=True)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin() -> None:
+        while spinning.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    thread = threading.Thread(target=spin, daemon=True)
     thread.start()
     setpoint = node.create_publisher(FluidPressure, "pressure_setpoint", 10)
     # connected both ways: it hears the valve's pressure, the valve hears its pedal
@@ -44,8 +51,11 @@ def controller(valve):
         setpoint.publish(FluidPressure(fluid_pressure=pressure_pa))
 
     yield node, command
-    executor.shutdown()
+    # stop the spin loop before the executor goes: shutting it down under a spinning thread races with
+    # its wait set (rclpy raises in that thread: 'NoneType' object has no attribute 'handle')
+    spinning.clear()
     thread.join(timeout=5.0)
+    executor.shutdown()
     node.destroy_node()
     rclpy.shutdown(context=context)
 
