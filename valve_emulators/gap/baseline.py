@@ -32,7 +32,7 @@ from ..models.base import ValveModel
 from .data import Block, Recording
 from .effects import EffectContext
 from .history import REST, lead_in, start_state
-from .replay import ReplayResult, replay
+from .replay import ReplayResult, replay, rest_outputs
 
 #: baseline states are recorded every this many seconds (window warm-ups start there)
 STATE_EVERY_S = 0.1
@@ -138,11 +138,7 @@ class Problem:
             self.noise[s] = float(math.sqrt(sum(n * v * v for n, v in w) / max(sum(n for n, _ in w), 1)))
             rng = float(np.ptp(vals)) if vals.size else 0.0
             self.ranges[s] = max(rng, 10.0 * self.noise[s], 1e-12 * max(1.0, float(np.abs(vals).max(initial=0.0))))
-        rest = model.rest_state(model.default_inputs())
-        from ..stepper import FixedRateStepper
-
-        st = FixedRateStepper(model, self.rate_hz, state=rest, inputs=model.default_inputs(), rest_state=rest)
-        y_rest = st.outputs()
+        y_rest = rest_outputs(model, self.rate_hz)
         self.references = {n: float(y_rest[i]) for i, n in enumerate(names)}
         self.state_every = max(1, int(round(STATE_EVERY_S * self.rate_hz)))
         self.baseline: dict[int, ReplayResult] = {}

@@ -48,7 +48,7 @@ from .data import Recording, noise_floor
 from .diagnosis import Diagnosis
 from .effects import Effect, EffectContext, InputDelay, catalogue
 from .excitation import Excitation, generic_excitation, rate_limited
-from .replay import replay
+from .replay import replay, rest_outputs
 from .truths import SIGMA, Perturbation, at_node_rate, finer
 from .truths import draw as draw_perturbation
 
@@ -227,10 +227,7 @@ def make_case(model: ValveModel, index: int, truth_effect: Effect | None, rng: n
     u_ho = excitation_inputs(model, "heldout", rng)
     clean_tr = replay(model, rate, u_tr).outputs
     ranges = {s: float(np.ptp(clean_tr[:, c])) or 1.0 for s, c in zip(measured, cols)}
-    from ..stepper import FixedRateStepper
-
-    rest = model.rest_state(model.default_inputs())
-    y_rest = FixedRateStepper(model, rate, state=rest, inputs=model.default_inputs(), rest_state=rest).outputs()
+    y_rest = rest_outputs(model, rate)
     refs = {n: float(y_rest[i]) for i, n in enumerate(model.output_names())}
     truth = Truth(None)
     clean = {"train": clean_tr, "heldout": None}
@@ -566,11 +563,7 @@ def make_perturbed_case(model: ValveModel, index: int, kind: str, effects: Seque
     base = {nm: replay(true_model, rate, u, record_every=max(1, int(round(STATE_EVERY_S * rate)))).outputs
             for nm, u in full.items()}
     ranges = {s: float(np.ptp(base["train"][cut["train"]:, c])) or 1.0 for s, c in zip(measured, cols)}
-    rest = true_model.rest_state(true_model.default_inputs())
-    from ..stepper import FixedRateStepper
-
-    y_rest = FixedRateStepper(true_model, rate, state=rest, inputs=true_model.default_inputs(),
-                              rest_state=rest).outputs()
+    y_rest = rest_outputs(true_model, rate)
     refs = {n: float(y_rest[i]) for i, n in enumerate(model.output_names())}
     ctx = EffectContext(true_model, rate, full["train"][cut["train"]:], 0.0, ranges, refs, measured)
     chosen: list[tuple[Effect, dict[str, float]]] = []

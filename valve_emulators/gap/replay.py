@@ -78,3 +78,10 @@ def replay(model: ValveModel, rate_hz: float, inputs: np.ndarray, *, t0: float =
             k += m
         states = states[:i]
     return ReplayResult(out, states, record_every, failed)
+
+
+def rest_outputs(model: ValveModel, rate_hz: float, u: np.ndarray | None = None) -> np.ndarray:
+    """The outputs of ``model`` settled at rest at constant inputs ``u`` (default: its defaults)."""
+    u = model.default_inputs() if u is None else u
+    rest = model.rest_state(u)
+    return FixedRateStepper(model, rate_hz, state=rest, inputs=u, rest_state=rest).outputs()

@@ -53,6 +53,8 @@ from typing import ClassVar
 
 import numpy as np
 
+from .replay import rest_outputs
+
 #: at most this share of the readings distinct for a lattice to be looked for
 LATTICE_DISTINCT = 0.5
 #: a reading within this many steps of a lattice point is on it
@@ -230,10 +232,7 @@ class RestOffset:
 
 
 def _rest_output(model: object, u: np.ndarray, col: int, rate_hz: float) -> float:
-    from ..stepper import FixedRateStepper
-
-    st = model.rest_state(u)
-    return float(FixedRateStepper(model, rate_hz, state=st, inputs=u, rest_state=st).outputs()[col])
+    return float(rest_outputs(model, rate_hz, u)[col])
 
 
 def reference_spread(problem: object, signal: str) -> float:
