@@ -64,6 +64,13 @@ def _without_offsets(blocks: tuple[list[Block], list[Block]],
     return tuple([dataclasses.replace(b, recording=fixed(b.recording)) for b in group] for group in blocks)
 
 
+def _baseline_gaps(pb: Problem) -> dict[str, GapSummary]:
+    """The gap of ``pb``'s baseline replay on its training, held-out and all blocks."""
+    return {"train": pb.summary(pb.baseline_residuals(pb.train)),
+            "heldout": pb.summary(pb.baseline_residuals(pb.heldout)),
+            "all": pb.summary(pb.baseline_residuals(pb.blocks))}
+
+
 def _fitted_singles(fits: Sequence[Fit]) -> list[Fit]:
     """The fitted and scored single-effect fits of ``fits``, best first."""
     return [f for f in rank(fits) if f.status == "fitted" and f.score is not None and len(f.candidate.effects) == 1]
@@ -160,9 +167,7 @@ class Diagnosis:
         self.corrected_: list[RestOffset] = [e for e in self.evidence_ if isinstance(e, RestOffset) and e.material]
         self.raw_baseline_: dict[str, GapSummary] | None = None
         if self.corrected_:
-            self.raw_baseline_ = {"train": pb.summary(pb.baseline_residuals(pb.train)),
-                                  "heldout": pb.summary(pb.baseline_residuals(pb.heldout)),
-                                  "all": pb.summary(pb.baseline_residuals(pb.blocks))}
+            self.raw_baseline_ = _baseline_gaps(pb)
             blocks = _without_offsets(blocks, self.corrected_)
             pb = Problem(self.model, *blocks, rate_hz=self.rate_hz, history=first)
         self.history_: HistoryChoice = self._history(pb)
@@ -170,11 +175,7 @@ class Diagnosis:
             pb = Problem(self.model, *blocks, rate_hz=self.rate_hz, history=self.history_.kind)
         self.shipped_problem_ = pb
         t_base = time.perf_counter()
-        self.baseline_ = {
-            "train": pb.summary(pb.baseline_residuals(pb.train)),
-            "heldout": pb.summary(pb.baseline_residuals(pb.heldout)),
-            "all": pb.summary(pb.baseline_residuals(pb.blocks)),
-        }
+        self.baseline_ = _baseline_gaps(pb)
         self.heldout_effective_samples_ = self._n_eff(pb)
         self.localization_ = localise(pb)
         t_cal = time.perf_counter()
@@ -197,11 +198,7 @@ class Diagnosis:
                 self.history_calibrated_ = self._history(pbc)
                 if self.history_calibrated_.kind != pbc.history:
                     pbc = Problem(model_c, *blocks, rate_hz=self.rate_hz, history=self.history_calibrated_.kind)
-            self.calibration_.baseline = {
-                "train": pbc.summary(pbc.baseline_residuals(pbc.train)),
-                "heldout": pbc.summary(pbc.baseline_residuals(pbc.heldout)),
-                "all": pbc.summary(pbc.baseline_residuals(pbc.blocks)),
-            }
+            self.calibration_.baseline = _baseline_gaps(pbc)
             self._cal_n_eff = self._n_eff(pbc)
             self.calibrated_problem_ = pbc
         self.problem_ = pb
