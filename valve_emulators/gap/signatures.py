@@ -133,7 +133,7 @@ class Lattice:
                 f"{self.quantisation_rms:.3g} RMS against a noise floor of {self.noise:.3g}")
 
     def to_dict(self) -> dict:
-        return {"signal": self.signal, "effect": "sensor_quantization", "step": self.step, "origin": self.origin,
+        return {"signal": self.signal, "effect": self.effect, "step": self.step, "origin": self.origin,
                 "levels": self.levels, "share_train": self.share_train, "share_heldout": self.share_heldout,
                 "quantisation_rms": self.quantisation_rms, "noise": self.noise, "range": self.range,
                 "holds": self.holds, "material": self.material}
@@ -143,10 +143,7 @@ def lattices(problem: object, min_gap: float | None = None) -> list[Lattice]:
     """The lattice of every measured signal of ``problem`` (a :class:`~valve_emulators.gap.baseline.Problem`)
     whose training readings have one; ``min_gap`` (fraction of the range) defaults to
     :data:`~valve_emulators.gap.verdict.MIN_EXCESS_GAP`."""
-    if min_gap is None:
-        from .verdict import MIN_EXCESS_GAP
-
-        min_gap = MIN_EXCESS_GAP
+    min_gap = _negligible(min_gap)
     out = []
     for s in problem.signals:
         train = _readings(problem.train, s)
@@ -162,6 +159,16 @@ def lattices(problem: object, min_gap: float | None = None) -> list[Lattice]:
         material = holds and q * UNIFORM_RMS > max(noise, min_gap * rng)
         out.append(Lattice(s, q, origin, levels, share_t, share_h, noise, rng, holds, material))
     return out
+
+
+def _negligible(min_gap: float | None) -> float:
+    """``min_gap``, default :data:`~valve_emulators.gap.verdict.MIN_EXCESS_GAP` (imported late: verdict imports
+    this module)."""
+    if min_gap is not None:
+        return min_gap
+    from .verdict import MIN_EXCESS_GAP
+
+    return MIN_EXCESS_GAP
 
 
 def _readings(blocks: Sequence, signal: str) -> np.ndarray:
@@ -190,6 +197,8 @@ AGREE_SE = 4.0
 AGREE_SHARE = 0.25
 #: a window whose halves differ by more than this many standard errors (or 1e-4 of the range) is still moving
 FLAT_SE = 4.0
+#: standard error of a median of n Gaussian samples, in sd / sqrt(n): sqrt(pi / 2)
+MEDIAN_SE = 1.2533  # sqrt(pi / 2)
 
 
 @dataclass(frozen=True)
@@ -335,7 +344,7 @@ def _rest_windows(problem: object, block: object, signal: str, tol: float) -> li
         r = meas[a:b] - ref
         h = (b - a) // 2
         sd = _robust_sd(r)
-        se_half = 1.2533 * sd / math.sqrt(h)
+        se_half = MEDIAN_SE * sd / math.sqrt(h)
         moved = abs(float(np.median(r[:h]) - np.median(r[h:])))
         if moved > max(FLAT_SE * se_half, AT_REFERENCE * problem.ranges[signal]):
             continue  # still moving
@@ -353,15 +362,12 @@ def _offset(windows: list[np.ndarray]) -> tuple[float, float, int]:
     med = np.array([float(np.median(w)) for w in windows])
     off = float(np.sum(n * med) / np.sum(n))
     sd = _robust_sd(np.concatenate([w - m for w, m in zip(windows, med)]))
-    return off, 1.2533 * sd / math.sqrt(float(np.sum(n))), int(np.sum(n))
+    return off, MEDIAN_SE * sd / math.sqrt(float(np.sum(n))), int(np.sum(n))
 
 
 def rest_offsets(problem: object, min_gap: float | None = None) -> list[RestOffset]:
     """The offset at a stop of every measured signal of ``problem`` with training and held-out rest windows."""
-    if min_gap is None:
-        from .verdict import MIN_EXCESS_GAP
-
-        min_gap = MIN_EXCESS_GAP
+    min_gap = _negligible(min_gap)
     out = []
     for s in problem.signals:
         rng = float(problem.ranges[s])

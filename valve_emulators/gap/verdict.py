@@ -271,7 +271,7 @@ def with_evidence(v: Verdict, evidence: Sequence[Evidence], fits: Sequence[Fit],
         m = len(v.effect) if isinstance(v.effect, list) else 1
 
         def listed(x: object) -> list:
-            return list(x) if m > 1 and isinstance(x, list) else [x] * m if m > 1 else [x]
+            return list(x) if m > 1 and isinstance(x, list) else [x] * m
 
         v.effect = listed(v.effect) + ids
         v.signal = listed(v.signal) + sigs_q
