@@ -78,8 +78,8 @@ def test_an_undeclared_parameter_error_is_found_by_name_and_called_parameter_err
     assert fitted == pytest.approx(UNDECLARED["armature_damping"], rel=0.1)
     # the BIC penalty counts the calibrated parameters actually fitted
     assert diag.calibration_.n_params == len(chosen)
-    # the default: the declared three (which mimic it through the spool's gains)
-    declared = Diagnosis(model, pairs=False).fit(case.train, case.heldout)
+    # the declared three (which mimic it through the spool's gains)
+    declared = Diagnosis(model, pairs=False, calibration_set="declared").fit(case.train, case.heldout)
     dcal = declared.to_dict()["calibration"]
     assert {p["name"] for p in dcal["parameters"]} == {p.name for p in model.uncertain}
     assert dcal["selection"] == {"set": "declared"}
@@ -88,3 +88,14 @@ def test_an_undeclared_parameter_error_is_found_by_name_and_called_parameter_err
 def test_an_unknown_calibration_set_is_refused():
     with pytest.raises(ValueError, match="calibration set"):
         Diagnosis(create("servo_valve"), calibration_set="all")
+
+
+@pytest.mark.parametrize("valve, expected", [("servo_valve", "prior"), ("brake_valve", "prior"),
+                                             ("ehpv", "declared"), ("epva", "declared")])
+def test_the_default_calibration_set_is_the_valves_own(valve, expected):
+    """``"auto"`` (the default) takes ``ValveModel.calibration_set``: the whole pool with a prior where the
+    perturbed benchmark showed the declared parameters leave parameter error to effects (docs/gap.md)."""
+    model = create(valve)
+    assert model.calibration_set == expected
+    assert Diagnosis(model).calibration_set == expected
+    assert Diagnosis(model, calibration_set="declared").calibration_set == "declared"

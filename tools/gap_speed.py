@@ -40,7 +40,7 @@ def main() -> None:
     ap.add_argument("--move", action="append", default=[], metavar="NAME=VALUE",
                     help="truth: a declared uncertain parameter moved to VALUE (repeatable)")
     ap.add_argument("--no-calibrate", action="store_true", help="diagnose without the calibration step")
-    ap.add_argument("--calibration-set", default="declared", choices=("declared", "identifiable", "prior"),
+    ap.add_argument("--calibration-set", default="auto", choices=("auto", "declared", "identifiable", "prior"),
                     help="parameters calibration fits (as `gap --calibration-set`)")
     args = ap.parse_args()
 

@@ -40,8 +40,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-pairs", action="store_true", help="do not try pairs of effects")
     p.add_argument("--no-calibrate", action="store_true",
                    help="do not calibrate the model's uncertain parameters before fitting effects")
-    p.add_argument("--calibration-set", default="declared", choices=("declared", "identifiable", "prior"),
-                   help="parameters calibration fits: declared = the model's uncertain declarations (default); "
+    p.add_argument("--calibration-set", default="auto", choices=("auto", "declared", "identifiable", "prior"),
+                   help="parameters calibration fits: auto = the valve's own choice (default; prior for the servo "
+                   "and brake valves, declared for the EHPV and EPVA, docs/gap.md); declared = the model's uncertain "
+                   "declarations; "
                    "identifiable = chosen on the training data by their sensitivity from every physical parameter "
                    "with a plausible range; prior = every such parameter at once, each with a prior on its "
                    "value (also benchmark --perturbed)")
@@ -179,7 +181,7 @@ def _benchmark(args: argparse.Namespace) -> int:
                                        calibration_set=args.calibration_set, oracle=args.oracle)
         print(f"valve-emulators gap benchmark --perturbed {' '.join('--valve ' + v for v in valves)} "
               f"--cases {n_cases} --seed {args.seed}" + (f" --sigma {args.sigma}" if args.sigma else "")
-              + (f" --calibration-set {args.calibration_set}" if args.calibration_set != "declared" else "")
+              + (f" --calibration-set {args.calibration_set}" if args.calibration_set != "auto" else "")
               + (" --oracle" if args.oracle else ""))
         print()
         print(pres.table())
@@ -188,7 +190,7 @@ def _benchmark(args: argparse.Namespace) -> int:
                         calibration_set=args.calibration_set)
     print(f"valve-emulators gap benchmark {' '.join('--valve ' + v for v in valves)} --cases {n_cases} "
           f"--seed {args.seed}" + (f" --outside {args.outside}" if args.outside else "")
-          + (f" --calibration-set {args.calibration_set}" if args.calibration_set != "declared" else ""))
+          + (f" --calibration-set {args.calibration_set}" if args.calibration_set != "auto" else ""))
     print()
     print(res.table())
     return _write_benchmark_json(res, args.json)

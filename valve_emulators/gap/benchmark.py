@@ -296,7 +296,7 @@ def predicted_label(verdict: dict) -> str:
 
 
 def run_case(case: Case, *, n_jobs: int = 2, fit_budget_s: float = 8.0,
-             calibration_set: str = "declared") -> CaseResult:
+             calibration_set: str = "auto") -> CaseResult:
     model = create(case.valve)
     t0 = time.perf_counter()
     diag = Diagnosis(model, n_jobs=n_jobs, fit_budget_s=fit_budget_s,
@@ -403,7 +403,7 @@ class BenchmarkResult:
 
 def run(valves: Sequence[str] | None = None, n_cases: int = 12, seed: int = 0, *, n_jobs: int = 2,
         outside: int = 0, log: Callable[[str], None] | None = None,
-        calibration_set: str = "declared") -> BenchmarkResult:
+        calibration_set: str = "auto") -> BenchmarkResult:
     """Run the benchmark (``valve-emulators gap benchmark``)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     results = []
@@ -707,7 +707,7 @@ class PerturbedResult:
 
 
 def run_perturbed_case(case: PerturbedCase, *, n_jobs: int = 2, fit_budget_s: float = 8.0,
-                       calibration_set: str = "declared", oracle: bool = False) -> PerturbedResult:
+                       calibration_set: str = "auto", oracle: bool = False) -> PerturbedResult:
     """Diagnose one perturbed case with the shipped model; ``oracle``: with the truth's own parameter
     values and regularisation constants instead (told what no bench engineer knows: what is left is
     the effects, the finer stepping, the unknown history and the noise, so the verdicts bound from
@@ -804,7 +804,7 @@ class PerturbedBenchmarkResult:
 
 def run_perturbed(valves: Sequence[str] | None = None, n_cases: int = 24, seed: int = 0, *, n_jobs: int = 2,
                   sigma: tuple[float, float] = SIGMA, log: Callable[[str], None] | None = None,
-                  calibration_set: str = "declared", oracle: bool = False) -> PerturbedBenchmarkResult:
+                  calibration_set: str = "auto", oracle: bool = False) -> PerturbedBenchmarkResult:
     """Run the perturbed benchmark (``valve-emulators gap benchmark --perturbed [--oracle]``)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     results = []

@@ -49,7 +49,7 @@ stated uncertainties, and calibration alone, effect alone and both compete
 for them on held-out data as with the declared set. Those parameters are calibrated as above. None qualifies:
 the declared set.
 
-``"prior"`` (opt-in): the whole pool at once, each value with a Gaussian prior
+``"prior"`` (the servo and brake valves' default, ``ValveModel.calibration_set``): the whole pool at once, each value with a Gaussian prior
 around its shipped value (:data:`PRIOR_SD` of its log for an undeclared
 parameter, :data:`DECLARED_PRIOR_SD` of its range for a declared one), fitted
 as a maximum a posteriori estimate (:class:`PriorSolver`); the BIC penalty

@@ -106,9 +106,11 @@ class Diagnosis:
         Calibrate the model's declared uncertain parameters (``ValveModel.uncertain``)
         before fitting effects (when the shipped model's gap is significant).
     calibration_set:
-        Which parameters calibration fits: ``"declared"`` (the model's ``uncertain`` declarations,
-        the default) or ``"identifiable"`` (chosen on the training data from every physical
-        parameter with a plausible range, :func:`~valve_emulators.gap.calibration.identify`).
+        Which parameters calibration fits: ``"auto"`` (the default: the model's own choice,
+        ``ValveModel.calibration_set``), ``"declared"`` (the model's ``uncertain`` declarations),
+        ``"identifiable"`` (chosen on the training data from every physical parameter with a
+        plausible range, :func:`~valve_emulators.gap.calibration.identify`) or ``"prior"`` (every such
+        parameter at once, each with a prior around its nominal value).
     history:
         ``"auto"``: choose the history the traces start from on the training data
         (:mod:`~valve_emulators.gap.history`); or one of its kinds (``"rest"``:
@@ -122,9 +124,11 @@ class Diagnosis:
     def __init__(self, model: ValveModel, effects: Sequence[Effect] | None = None, *, n_jobs: int = 2,
                  fit_budget_s: float = 8.0, pairs: bool = True, train_fraction: float = 0.6, seed: int = 0,
                  progress: bool = False, rate_hz: float | None = None, calibrate: bool = True,
-                 history: str = "auto", calibration_set: str = "declared", burn_in: bool = True) -> None:
+                 history: str = "auto", calibration_set: str = "auto", burn_in: bool = True) -> None:
         from .calibration import CALIBRATION_SETS
 
+        if calibration_set == "auto":
+            calibration_set = model.calibration_set
         if calibration_set not in CALIBRATION_SETS:
             raise ValueError(f"unknown calibration set {calibration_set!r}; one of {', '.join(CALIBRATION_SETS)}")
         if history != "auto" and history not in KINDS:

@@ -133,6 +133,10 @@ class ValveModel:
     #: diagnosis before it fits missing physics); none of them is a parameter a
     #: catalogue effect sets, so calibration cannot absorb an effect by name
     uncertain: ClassVar[tuple[UncertainParameter, ...]] = ()
+    #: which parameters the gap diagnosis calibrates by default (``Diagnosis(calibration_set="auto")``):
+    #: ``"declared"`` (only ``uncertain``) or ``"prior"`` (every physical parameter, each with a prior around
+    #: its nominal value); a valve sets it from the perturbed benchmark (docs/gap.md, "Which calibration")
+    calibration_set: ClassVar[str] = "declared"
 
     def __init__(
         self,

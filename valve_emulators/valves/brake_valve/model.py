@@ -366,6 +366,12 @@ class BrakeValve(ValveModel):
         UncertainParameter("delivery_volume", "m^3", 2.5e-4, 1.0e-3,
                            "Appendix B: V21 = 30 in^3 delivery system volume, 'educated guess'", log=True),
     )
+    #: the gap diagnosis calibrates every physical parameter with a prior (docs/gap.md, "Which calibration"):
+    #: on the perturbed benchmark (seed 2026, cases 0-7) the three declared ones alone left the parameter error
+    #: `unexplained` (both parameter-error-only truths; with the prior: `parameter_error`) and a quantised
+    #: sensor named beside two effects that were not there (with the prior: alone); single effects top-1 from
+    #: 1 of 3 to 2 of 3
+    calibration_set = "prior"
 
     def validate(self, values) -> None:
         for name in ("D1", "D2", "D3", "D4", "D5", "L4", "L5", "piston_mass", "poppet_mass",

@@ -428,6 +428,11 @@ class ServoValve(ValveModel):
         UncertainParameter("orifice_discharge_coefficient", "1", 0.5, 0.75,
                            "eq. 26: no value in the paper (chosen: sharp-edged 0.61)"),
     )
+    #: the gap diagnosis calibrates every physical parameter with a prior (docs/gap.md, "Which calibration"):
+    #: on the perturbed benchmark (seed 2026, cases 0-7) the three declared ones alone left parameter error that
+    #: effects then took (both parameter-error-only truths got `line_losses` and another; with the prior both
+    #: are `parameter_error`, and single effects top-1 went from 0 of 3 to 1 of 3)
+    calibration_set = "prior"
 
     def validate(self, values) -> None:
         non_negative = ("spool_damping", "armature_damping", "flapper_stop_damping", "spool_stop_damping",
