@@ -250,5 +250,16 @@ def test_a_brake_pressure_sensor_offset_is_named_under_parameter_error():
     v = diag.verdict_
     named = v.effect if isinstance(v.effect, list) else [v.effect]
     assert v.status == "explained" and "sensor_offset" in named
-    (off,) = diag.to_dict()["signatures"]["rest_offsets"]
+    doc = diag.to_dict()
+    (off,) = doc["signatures"]["rest_offsets"]
     assert off["material"] and off["offset"] < 0
+    # against the calibrated baseline (the brake valve's default: every parameter with a prior) the offset
+    # closes a share of what calibration leaves (measured 32 %); against the shipped model, 31 % of the range
+    # off under the parameter error, nothing
+    assert diag.calibration_set == "prior" and diag.calibration_.accepted
+    raw_cal = doc["baseline"]["raw"]["calibrated"]["excess_gap"]
+    assert raw_cal > doc["baseline"]["calibrated"]["excess_gap"]
+    assert v.heldout_reduction == pytest.approx(1.0 - doc["baseline"]["calibrated"]["excess_gap"] / raw_cal)
+    assert v.heldout_reduction > 0.2 and v.heldout_reduction_shipped < 0.05
+    assert v.parameter_share + v.missing_physics_share + v.unexplained_share == pytest.approx(1.0)
+    assert v.missing_physics_share > 0.0

@@ -170,6 +170,9 @@ class Diagnosis:
         # a measured zero offset is the sensor's, whatever the model: every hypothesis sees readings without it
         self.corrected_: list[RestOffset] = [e for e in self.evidence_ if isinstance(e, RestOffset) and e.material]
         self.raw_baseline_: dict[str, GapSummary] | None = None
+        #: the calibrated model's gap on the readings with the offset (set below when calibration is accepted)
+        self.raw_calibrated_: dict[str, GapSummary] | None = None
+        raw_blocks = blocks
         if self.corrected_:
             self.raw_baseline_ = _baseline_gaps(pb)
             blocks = _without_offsets(blocks, self.corrected_)
@@ -203,6 +206,9 @@ class Diagnosis:
                 if self.history_calibrated_.kind != pbc.history:
                     pbc = Problem(model_c, *blocks, rate_hz=self.rate_hz, history=self.history_calibrated_.kind)
             self.calibration_.baseline = _baseline_gaps(pbc)
+            if self.corrected_:  # what the offset is worth against the calibrated baseline
+                self.raw_calibrated_ = _baseline_gaps(Problem(model_c, *raw_blocks, rate_hz=self.rate_hz,
+                                                              history=pbc.history))
             self._cal_n_eff = self._n_eff(pbc)
             self.calibrated_problem_ = pbc
         self.problem_ = pb
@@ -243,7 +249,9 @@ class Diagnosis:
         self.verdict_: Verdict = decide(self.baseline_["all"], self.candidates_,
                                         shipped_heldout=self.baseline_["heldout"], calibration=self.calibration_,
                                         evidence=self.evidence_,
-                                        raw_heldout=self.raw_baseline_["heldout"] if self.raw_baseline_ else None)
+                                        raw_heldout=self.raw_baseline_["heldout"] if self.raw_baseline_ else None,
+                                        raw_calibrated_heldout=(self.raw_calibrated_["heldout"]
+                                                                if self.raw_calibrated_ else None))
         t_end = time.perf_counter()
         self.timing_ = {"total_s": t_end - t_start, "baseline_s": t_base - t_start,
                         "localization_s": t_cal - t_base, "calibration_s": t_cal_end - t_cal, "fit_s": t_end - t_fit,
@@ -438,7 +446,7 @@ class Diagnosis:
             })
         recs = {r.name: r.notes for r in pb.recordings}
         cb = self.calibration_.baseline if self.calibration_.accepted else None
-        raw = self.raw_baseline_
+        raw, rc = self.raw_baseline_, self.raw_calibrated_
         return {
             "schema": SCHEMA,
             "valve": self.model.name,
@@ -452,7 +460,9 @@ class Diagnosis:
                 "train": summ(base["train"]), "heldout": summ(base["heldout"]), "all": summ(base["all"]),
                 "heldout_effective_samples": self.heldout_effective_samples_,
                 "raw": ({"gap": raw["heldout"].gap, "excess_gap": raw["heldout"].excess_gap,
-                         "train": summ(raw["train"]), "heldout": summ(raw["heldout"]), "all": summ(raw["all"])}
+                         "train": summ(raw["train"]), "heldout": summ(raw["heldout"]), "all": summ(raw["all"]),
+                         "calibrated": ({"gap": rc["heldout"].gap, "excess_gap": rc["heldout"].excess_gap,
+                                         "heldout": summ(rc["heldout"])} if rc else None)}
                         if raw else None),
                 "calibrated": ({"gap": cb["heldout"].gap, "excess_gap": cb["heldout"].excess_gap,
                                 "train_gap": cb["train"].gap, "all_gap": cb["all"].gap, "train": summ(cb["train"]),

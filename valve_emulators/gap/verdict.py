@@ -199,7 +199,7 @@ def _best(fits: Sequence[Fit]) -> tuple[Fit | None, list[Fit]]:
 
 def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSummary | None = None,
            calibration: Any = None, evidence: Sequence[Evidence] = (),
-           raw_heldout: GapSummary | None = None) -> Verdict:
+           raw_heldout: GapSummary | None = None, raw_calibrated_heldout: GapSummary | None = None) -> Verdict:
     """The verdict from the baseline's gap on all data and the scored fits.
 
     ``all_data`` and ``shipped_heldout``: the shipped model's baseline;
@@ -209,15 +209,16 @@ def decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSum
     shipped model, calibration alone, the best effect on the calibrated model.
     ``evidence``: model-free evidence in the readings (:func:`~valve_emulators.gap.signatures.evidence`);
     a material piece is named beside that verdict (:func:`with_evidence`); ``raw_heldout``: the
-    shipped model's held-out gap before a measured offset was taken off the readings.
+    shipped model's held-out gap before a measured offset was taken off the readings,
+    ``raw_calibrated_heldout`` the calibrated model's.
     """
     v = _decide(all_data, fits, shipped_heldout=shipped_heldout, calibration=calibration)
-    return with_evidence(v, evidence, fits, shipped_heldout, calibration, raw_heldout)
+    return with_evidence(v, evidence, fits, shipped_heldout, calibration, raw_heldout, raw_calibrated_heldout)
 
 
 def with_evidence(v: Verdict, evidence: Sequence[Evidence], fits: Sequence[Fit],
                   shipped_heldout: GapSummary | None = None, calibration: Any = None,
-                  raw_heldout: GapSummary | None = None) -> Verdict:
+                  raw_heldout: GapSummary | None = None, raw_calibrated: GapSummary | None = None) -> Verdict:
     """``v`` with every material piece of model-free evidence named as its effect on its signal.
 
     A lattice in the readings (``sensor_quantization``) and an offset at a stop
@@ -228,7 +229,14 @@ def with_evidence(v: Verdict, evidence: Sequence[Evidence], fits: Sequence[Fit],
     A material offset has been taken off the readings before every hypothesis
     (``raw_heldout``: the shipped model's held-out gap on the readings with it):
     its share of the gap is what taking it off closed on the held-out data, and
-    every other share is scaled to the raw gap.
+    every other share is scaled to the raw gap. When calibration was accepted
+    (``raw_calibrated``: the calibrated model's held-out gap on the readings with
+    the offset) its held-out reduction is, like an effect's, against the
+    calibrated baseline, and a verdict the evidence makes splits the raw gap from
+    the calibrated model's (parameter error: what calibration closes on the raw
+    readings; missing physics: what taking the offset off closes beyond it); the
+    shipped model's reduction is ``heldout_reduction_shipped``. Under a parameter
+    error the shipped model is too far off for the offset to show in its gap.
 
     * ``explained`` by other effects: the evidence is added to them;
     * ``parameter_error`` or ``unexplained``: ``explained`` by the evidence; a lattice's share of the
@@ -288,8 +296,9 @@ def with_evidence(v: Verdict, evidence: Sequence[Evidence], fits: Sequence[Fit],
         ps, ms, us = 0.0, 0.0, 1.0
     else:
         ps, ms, us = v.parameter_share, v.missing_physics_share, v.unexplained_share
-    red = taken if applied else None
+    red = red_shipped = taken if applied else None
     lattice = [e for e in add if e.effect != "sensor_offset"]
+    q = None
     if len(lattice) == 1 and shipped_heldout is not None and v.status != "no_significant_gap":
         want = [(lattice[0].effect, lattice[0].signal)]
         q = next((f for f in rank(fits) if f.status == "fitted" and f.heldout is not None and f.fitted_on == on
@@ -297,13 +306,22 @@ def with_evidence(v: Verdict, evidence: Sequence[Evidence], fits: Sequence[Fit],
         if q is not None:
             e1 = calibration.baseline["heldout"].excess_gap if on == "calibrated" else e0
             ps, ms, us = _shares(e0, e1, q.heldout.excess_gap)
-            red = q.heldout_reduction if not applied else red
+            if not applied:
+                red, red_shipped = q.heldout_reduction, q.heldout_reduction_shipped
     ps, ms, us = ps * scale, ms * scale + taken, us * scale
+    cal = calibration if calibration is not None and calibration.accepted and calibration.baseline else None
+    if applied and cal is not None and raw_calibrated is not None and raw_calibrated.excess_gap > 0:
+        # against the calibrated baseline: its gap with the offset, without it (and with a lattice's fit)
+        e1r, e1 = raw_calibrated.excess_gap, cal.baseline["heldout"].excess_gap
+        red = 1.0 - e1 / e1r
+        e2 = q.heldout.excess_gap if q is not None and q.fitted_on == "calibrated" else e1
+        ps, ms, us = _shares(e_raw, e1r, e2)
     conf = "high" if v.status == "no_significant_gap" or us <= 1.0 - HIGH_CONFIDENCE else "low"
     rest = {"parameter_error": "the rest is parameter error", "unexplained": "the rest of the gap is unexplained",
             "no_significant_gap": "the rest matches to the noise floor"}
     return Verdict("explained", effect=_one_or_list(ids), signal=_one_or_list(sigs_q), params=_one_or_list(params_q),
-                   uncertainty=None, heldout_reduction=red, confidence=conf, family=_one_or_list(["sensor"] * len(add)),
+                   uncertainty=None, heldout_reduction=red, heldout_reduction_shipped=red_shipped, confidence=conf,
+                   family=_one_or_list(["sensor"] * len(add)),
                    nearest=v.nearest, calibrated=v.calibrated, parameter_share=ps, missing_physics_share=ms,
                    unexplained_share=us, detected=v.detected,
                    reason=f"{found}; {rest[v.status]} ({v.reason})")
