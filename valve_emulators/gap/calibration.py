@@ -49,10 +49,10 @@ stated uncertainties, and calibration alone, effect alone and both compete
 for them on held-out data as with the declared set. Those parameters are calibrated as above. None qualifies:
 the declared set.
 
-``"prior"`` (the servo and brake valves' default, ``ValveModel.calibration_set``): the whole pool at once, each value with a Gaussian prior
-around its shipped value (:data:`PRIOR_SD` of its log for an undeclared
-parameter, :data:`DECLARED_PRIOR_SD` of its range for a declared one), fitted
-as a maximum a posteriori estimate (:class:`PriorSolver`); the BIC penalty
+``"prior"`` (the servo and brake valves' default, ``ValveModel.calibration_set``): the
+whole pool at once, each value with a Gaussian prior around its shipped value
+(:data:`PRIOR_SD` of its log for an undeclared parameter, :data:`DECLARED_PRIOR_SD` of
+its range for a declared one), fitted as a maximum a posteriori estimate (:class:`PriorSolver`); the BIC penalty
 counts its effective parameters and the score subtracts the prior cost.
 The best singles (and then the pair of the best two) are also fitted
 *jointly* with the whole pool (:func:`fit_jointly`), so parameter error and
