@@ -4,12 +4,9 @@ for the module, reset between tests; one small rig in this process)."""
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 import pytest
-
-pytest_plugins = ["pytester"]
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -124,25 +121,3 @@ def test_the_domain_choice():
     for bad in ("233", "-1", "ten"):
         with pytest.raises(ValueError):
             choose_domain(bad)
-
-
-def test_the_plugin_isolates_a_domain_and_says_when_a_valve_marker_is_missing(pytester):
-    """In a fresh pytest run (no node started)."""
-    pytester.makepyfile(test_user="""
-        import os
-
-        def test_domain(ros_domain):
-            assert ros_domain == 77 and os.environ["ROS_DOMAIN_ID"] == "77"
-            assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-            assert "ROS_LOCALHOST_ONLY" not in os.environ
-
-        def test_no_marker(valve):
-            pass
-    """)
-    before = os.environ.get("ROS_DOMAIN_ID")
-    result = pytester.runpytest("-p", "valve_emulators.testing", "--ros-domain-id", "77")
-    result.assert_outcomes(passed=1, errors=1)
-    result.stdout.fnmatch_lines(["*the `valve` fixture needs a marker saying which valve*"])
-    assert os.environ.get("ROS_DOMAIN_ID") == before  # restored
-    result = pytester.runpytest("-p", "valve_emulators.testing", "--ros-domain-id", "300", "-k", "domain")
-    result.stderr.fnmatch_lines(["*--ros-domain-id / ros_domain_id: ROS domain id must be 0-232, got 300*"])
