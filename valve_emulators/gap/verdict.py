@@ -309,7 +309,7 @@ def with_evidence(v: Verdict, evidence: Sequence[Evidence], fits: Sequence[Fit],
             if not applied:
                 red, red_shipped = q.heldout_reduction, q.heldout_reduction_shipped
     ps, ms, us = ps * scale, ms * scale + taken, us * scale
-    cal = calibration if calibration is not None and calibration.accepted and calibration.baseline else None
+    cal = _accepted(calibration)
     if applied and cal is not None and raw_calibrated is not None and raw_calibrated.excess_gap > 0:
         # against the calibrated baseline: its gap with the offset, without it (and with a lattice's fit)
         e1r, e1 = raw_calibrated.excess_gap, cal.baseline["heldout"].excess_gap
@@ -327,11 +327,16 @@ def with_evidence(v: Verdict, evidence: Sequence[Evidence], fits: Sequence[Fit],
                    reason=f"{found}; {rest[v.status]} ({v.reason})")
 
 
+def _accepted(calibration: Any) -> Any:
+    """``calibration`` if it was accepted and has a baseline (the calibrated model the effects stand on), else None."""
+    return calibration if calibration is not None and calibration.accepted and calibration.baseline else None
+
+
 def _decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSummary | None = None,
             calibration: Any = None) -> Verdict:
     """:func:`decide` before the model-free evidence (:func:`with_evidence`)."""
     sig, why = significant(all_data)
-    cal = calibration if calibration is not None and calibration.accepted and calibration.baseline else None
+    cal = _accepted(calibration)
     e0 = shipped_heldout.excess_gap if shipped_heldout is not None else 0.0
     e1 = cal.baseline["heldout"].excess_gap if cal is not None else e0
     ok = [f for f in fits if f.status == "fitted" and f.score is not None and f.heldout_reduction is not None]
