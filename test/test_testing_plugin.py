@@ -1,9 +1,10 @@
 """The kit's pytest plugin (valve_emulators.testing) in a fresh pytest run of its own, as a user's suite loads it.
 
 The run is a subprocess: an in-process run (pytester's ``runpytest``) empties and refills ``sys.modules``
-around itself, and a valve node or probe thread of this session importing during that window made
-the run fail (CI, stop 28: ``RuntimeError: dictionary keys changed during iteration`` with the kit's
-module-scoped rig still ticking in this process).
+around itself, and a valve node or probe thread of this session importing during that window can
+fail the run: the likely cause of ``RuntimeError: dictionary keys changed during iteration`` in CI
+(stop 28), when this test sat in test_testing_kit.py with that module's in-process rig (11 threads)
+still ticking.
 """
 
 from __future__ import annotations
