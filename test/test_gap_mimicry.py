@@ -16,7 +16,7 @@ import math
 import numpy as np
 import pytest
 
-from valve_emulators.gap import Diagnosis, benchmark, calibration
+from valve_emulators.gap import Diagnosis, benchmark, calibration, report, verdict
 from valve_emulators.gap.baseline import Problem
 from valve_emulators.gap.data import whole
 from valve_emulators.gap.effects import SensorGain
@@ -108,3 +108,28 @@ def test_declared_parameters_are_exempt_from_the_mimicry_test():
     _none, strict = calibration.identify(pb, exempt=())
     assert strict["excluded_as_mimics"]["valve_spring_rate"]["effect"] == "sensor_gain[valve_lift]", strict
     assert "valve_spring_rate" not in strict.get("chosen", [])
+
+
+@pytest.mark.slow
+def test_a_sensor_gain_that_only_stands_in_for_the_calibration_is_not_named_beside_the_effect(tmp_path):
+    """Servo case 17 of seed 2026: an input delay and drawn parameter error (no sensor effect). On the shipped
+    model the best pair is the delay and a load-flow gain (a flow-gain error is a gain on the reading); on the
+    calibrated model that gain removes nothing, so the verdict is the delay with the calibration."""
+    case = benchmark.perturbed_cases("servo_valve", 18, 2026)[17]
+    assert case.truth.ids == ["input_delay"]
+    diag = Diagnosis(create("servo_valve")).fit(case.train, case.heldout)
+    v = diag.verdict_
+    on_shipped = [f for f in diag.candidates_ if f.fitted_on == "shipped" and f.score is not None]
+    best_shipped = max(on_shipped, key=lambda f: f.score)
+    assert best_shipped.candidate.ids == ["input_delay", "sensor_gain"]  # what was named before
+    assert v.status == "explained" and v.effect == "input_delay" and v.calibrated, v.reason
+    assert v.absorbed_by_calibration == ["sensor_gain[load_flow]"]
+    assert "sensor_gain[load_flow] beside it on the shipped model does what the calibration does" in v.reason
+    assert v.to_dict()["absorbed_by_calibration"] == ["sensor_gain[load_flow]"]
+    # the rule can refuse: the delay itself is not absorbed (it removes a share of the calibrated model's gap)
+    on_cal = [f for f in diag.candidates_ if f.fitted_on == "calibrated" and f.status == "fitted"]
+    assert verdict._absorbed_by_calibration(("sensor_gain", "load_flow"), on_cal)
+    assert not verdict._absorbed_by_calibration(("input_delay", None), on_cal)
+    md = next(p for p in report.write_report(diag, tmp_path / "report") if p.suffix == ".md")
+    assert "not named, the calibration does what it did beside the effect on the shipped model: " \
+           "sensor_gain[load_flow]" in md.read_text()

@@ -175,6 +175,9 @@ def write_report(diag: Diagnosis, directory: str | Path) -> list[Path]:
                 lines.append(f"- {k} = {_num(val)}{pm}")
         if v["ambiguous_with"]:
             lines.append(f"- nearly as good: {', '.join(v['ambiguous_with'])}")
+        if v.get("absorbed_by_calibration"):
+            lines.append(f"- not named, the calibration does what it did beside the effect on the shipped model: "
+                         f"{', '.join(v['absorbed_by_calibration'])}")
     elif v["status"] == "parameter_error":
         lines.append(f"**parameter_error** ({v['confidence']} confidence): {v['reason']}.")
         for p in doc["calibration"]["parameters"]:

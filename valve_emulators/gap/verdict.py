@@ -55,6 +55,15 @@ effect (or pair) fitted *jointly* with every pool parameter
 its ``score_shipped`` counting the effective parameters and subtracting the
 prior cost, as the calibration alone's score does.
 
+Parameter error before missing physics, in a pair too: when the best
+hypothesis is a pair fitted on the shipped model and one of its effects,
+refitted on top of the accepted calibration, removes nothing there (its fit
+sits at neutral or removes less than :data:`AMBIGUITY` of the calibrated
+model's held-out excess gap), that effect is doing what the calibrated
+parameters do (a sensor's gain beside a flow-gain error). It is not named:
+the verdict is the rest of the pair fitted on (or jointly with) the
+calibration, when that qualifies, and ``absorbed_by_calibration`` lists it.
+
 A quantised reading and a zero offset at a stop are measured in the data,
 not fitted (:mod:`~valve_emulators.gap.signatures`): material evidence names
 ``sensor_quantization`` / ``sensor_offset`` beside the verdict above
@@ -157,6 +166,8 @@ class Verdict:
     heldout_reduction_shipped: float | None = None
     #: model-free evidence in the readings (:mod:`~valve_emulators.gap.signatures`): every piece that holds
     detected: list[dict] = field(default_factory=list)
+    #: effects of the best pair on the shipped model that the calibration does instead (module docstring)
+    absorbed_by_calibration: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {"status": self.status, "effect": self.effect, "signal": self.signal, "params": self.params,
@@ -165,7 +176,8 @@ class Verdict:
                 "confidence": self.confidence, "family": self.family, "nearest": self.nearest,
                 "ambiguous_with": self.ambiguous_with, "reason": self.reason, "calibrated": self.calibrated,
                 "parameter_share": self.parameter_share, "missing_physics_share": self.missing_physics_share,
-                "unexplained_share": self.unexplained_share, "detected": self.detected}
+                "unexplained_share": self.unexplained_share, "detected": self.detected,
+                "absorbed_by_calibration": self.absorbed_by_calibration}
 
 
 def _one_or_list(items: list) -> object:
@@ -332,6 +344,17 @@ def _accepted(calibration: Any) -> Any:
     return calibration if calibration is not None and calibration.accepted and calibration.baseline else None
 
 
+def _keys(f: Fit) -> list[tuple[str, str | None]]:
+    return [(e.id, e.signal) for e in f.candidate.effects]
+
+
+def _absorbed_by_calibration(key: tuple[str, str | None], on_cal: Sequence[Fit]) -> bool:
+    """Whether the calibrated model leaves effect ``key`` (id, signal) nothing: its single refitted on it sits at
+    neutral or removes less than :data:`AMBIGUITY` of the calibrated model's held-out excess gap."""
+    mine = [f for f in on_cal if _keys(f) == [key]]
+    return bool(mine) and (mine[0].at_neutral or mine[0].heldout_reduction < AMBIGUITY)
+
+
 def _decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSummary | None = None,
             calibration: Any = None) -> Verdict:
     """:func:`decide` before the model-free evidence (:func:`with_evidence`)."""
@@ -381,6 +404,20 @@ def _decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSu
                        f"excess gap with a positive score" + (f" (best {best:.0%})" if best is not None else "")
                        + (f"; {calibration.reason}" if cal is not None else ""))
     _, kind = max(options, key=lambda o: o[0])
+    absorbed: list[str] = []
+    if kind == "effect" and cal is not None and top_a is not None and len(top_a.candidate.effects) > 1:
+        keys = [(e.id, e.signal) for e in top_a.candidate.effects]
+        taken = [k for k in keys if _absorbed_by_calibration(k, on_cal)]
+        rest_keys = [k for k in keys if k not in taken]
+        alts = [f for f in on_cal + joint if taken and _keys(f) == rest_keys and f.score > 0
+                and f.heldout_reduction >= MIN_REDUCTION and not f.at_neutral and f.score_shipped is not None]
+        if alts:
+            alt = max(alts, key=lambda f: f.score_shipped)
+            if alt.fitted_on == "calibrated":
+                kind, top_b = "both", alt
+            else:
+                kind, top_c = "joint", alt
+            absorbed = [k[0] if k[1] is None else f"{k[0]}[{k[1]}]" for k in taken]
     if kind == "parameters":
         rest = ("no effect explains what it leaves" if top_b is None else
                 f"{top_b.label} on top of it scores lower ({top_b.score_shipped:.1f})")
@@ -407,6 +444,9 @@ def _decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSu
         how = "of the calibrated model" if kind == "both" else "of the calibration alone, fitted jointly with it"
         why_top += (f" {how}; of the shipped model's, calibration (parameter error) closes "
                     f"{ps:.0%} and {top.label} (missing physics) {ms:.0%}")
+        if absorbed:
+            why_top += (f"; {' and '.join(absorbed)} beside it on the shipped model does what the calibration "
+                        f"does (on the calibrated model it removes nothing): parameter error, not named")
     else:
         ps, ms, us = _shares(e0, e0, top.heldout.excess_gap)
         if cal is not None:
@@ -418,7 +458,7 @@ def _decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSu
         family=_one_or_list([e.family for e in effs]), nearest=nearest,
         ambiguous_with=[f.label for f in rivals], calibrated=kind in ("both", "joint"), parameter_share=ps,
         missing_physics_share=ms, unexplained_share=us, heldout_reduction_shipped=top.heldout_reduction_shipped,
-        reason=why_top)
+        absorbed_by_calibration=absorbed, reason=why_top)
 
 
 def rank(fits: Sequence[Fit]) -> list[Fit]:
