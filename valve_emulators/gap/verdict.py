@@ -406,7 +406,7 @@ def _decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSu
     _, kind = max(options, key=lambda o: o[0])
     absorbed: list[str] = []
     if kind == "effect" and cal is not None and top_a is not None and len(top_a.candidate.effects) > 1:
-        keys = [(e.id, e.signal) for e in top_a.candidate.effects]
+        keys = _keys(top_a)
         taken = [k for k in keys if _absorbed_by_calibration(k, on_cal)]
         rest_keys = [k for k in keys if k not in taken]
         alts = [f for f in on_cal + joint if taken and _keys(f) == rest_keys and f.score > 0
