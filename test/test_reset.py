@@ -48,6 +48,15 @@ def test_reset_to_rest_restores_inputs_state_and_watchdog_and_drops_queued_input
             f"delivery pressure {y['delivery_pressure']:.1f} Pa after the reset, {fresh_outputs[i_p]:.1f} Pa at rest"
         assert runtime.model_time() > t_reset  # model time goes on
         assert runtime.rest_resets == 1 and runtime.diagnostics().values["rest_resets"] == "1"
+        # a command sent before the reset that reaches the runtime after it (a loaded node's executor takes
+        # the reset service before a queued command): stale, dropped and counted, the valve stays at rest
+        t_sent = time.monotonic() - 0.5
+        assert runtime.submit("pedal_travel", 0.2 * INCH, t_sent) is None
+        assert runtime.inbox.pending() == 0 and runtime.stale_inputs == 1
+        assert runtime.diagnostics().values["stale_inputs"] == "1"
+        time.sleep(0.05)
+        assert np.array_equal(runtime.u_commanded, model.default_inputs())
+        assert abs(runtime.outputs()["delivery_pressure"] - fresh_outputs[i_p]) < 50.0
         # inputs after the reset are applied as usual, and from rest they settle where they did before
         again = hold(runtime, 0.2 * INCH, 1.0)
         assert abs(again - applied) < 0.01 * (applied - fresh_outputs[i_p]), (again, applied)

@@ -140,6 +140,10 @@ class ValveRuntime:
         self._staged_reset: _StagedReset | None = None
         #: :meth:`reset_to_rest` calls applied
         self.rest_resets = 0
+        #: the instant (``time.monotonic_ns()``) the last reset was asked for: an input received (or stamped by
+        #: its sender) before it that is submitted after it is stale, dropped and counted here
+        self._reset_floor_ns = 0
+        self.stale_inputs = 0
         self.stepper = self._new_stepper(model, rate_hz, None, model.default_inputs())
         self._outputs = rt.OutputRing(len(model.outputs))
         #: frames the real-time loop sends itself (:meth:`add_frame`, :mod:`.stepper.transmit`)
@@ -337,7 +341,9 @@ class ValveRuntime:
         Rest: the inputs at their defaults, the state at the model's rest state
         for them (what :meth:`__init__` starts from), the solver history and
         the watchdog's timer restarted, and every input queued before this
-        call dropped (inputs submitted after it are kept). Model time, the
+        call dropped (inputs submitted after it are kept, unless received or
+        stamped before it: a command sent before the reset that its
+        subscriber hands over after it is stale, :attr:`stale_inputs`). Model time, the
         grid and the cumulative statistics go on. The real-time thread applies
         it between two ticks, as a staged parameter change (within a tick, so
         this waits at most ``timeout`` s for it: TimeoutError, the reset then
@@ -347,6 +353,7 @@ class ValveRuntime:
         rest = model.rest_state(model.fail_safe_inputs(model.default_inputs()))  # here, not in the tick
         staged = _StagedReset(model, rest, int(self.inbox.counters[0]), time.monotonic_ns())
         with self._lock:
+            self._reset_floor_ns = max(self._reset_floor_ns, staged.t_ns)
             self._staged_reset = staged
             self._clock[rt.CK_STOP] = 1
         if not self.running:
@@ -431,6 +438,10 @@ class ValveRuntime:
 
     def submit_ns(self, name: str, value: float, t_recv_ns: int | None = None) -> str | None:
         """:meth:`submit` with the receive time in ``time.monotonic_ns()`` ns."""
+        if t_recv_ns is not None and t_recv_ns < self._reset_floor_ns:
+            with self._lock:
+                self.stale_inputs += 1  # from before the last reset (:meth:`reset_to_rest`): not applied
+            return None
         value = float(value)
         bounds = self._bounds.get(name)  # the usual case without the model's generic check (~2 us a value)
         reason = None if bounds is not None and math.isfinite(value) and bounds[0] <= value <= bounds[1] \
@@ -686,6 +697,7 @@ class ValveRuntime:
             "watchdog_trips": new["trips"],
             "solver_resets": self.resets,
             "rest_resets": self.rest_resets,
+            "stale_inputs": self.stale_inputs,
             "solver_substeps": stats.accepted,
             # right-hand sides per Jacobian (column groups; the states if one by one) and the sparse Jacobians
             # that met a dependence outside their pattern (then one by one)
