@@ -9,6 +9,7 @@ still ticking.
 
 from __future__ import annotations
 
+import json
 import os
 
 pytest_plugins = ["pytester"]
@@ -24,15 +25,16 @@ def test_domain(ros_domain):
 def test_no_marker(valve):
     pass
 """
-#: writes the ROS environment as it is once the session (and its session-scoped ``ros_domain``) has ended
-INNER_CONFTEST = """
+#: the ROS environment the plugin sets and must restore
+ROS_KEYS = ("ROS_DOMAIN_ID", "ROS_LOCALHOST_ONLY", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS")
+#: writes it as it is once the session (and its session-scoped ``ros_domain``) has ended
+INNER_CONFTEST = f"""
 import json
 import os
 from pathlib import Path
 
 def pytest_unconfigure(config):
-    keys = ("ROS_DOMAIN_ID", "ROS_LOCALHOST_ONLY", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS")
-    Path("env_after.json").write_text(json.dumps({k: os.environ.get(k) for k in keys}))
+    Path("env_after.json").write_text(json.dumps({{k: os.environ.get(k) for k in {ROS_KEYS!r}}}))
 """
 
 
@@ -43,11 +45,8 @@ def test_the_plugin_isolates_a_domain_restores_it_and_says_when_a_valve_marker_i
     result = pytester.runpytest_subprocess("-p", "valve_emulators.testing", "--ros-domain-id", "77", timeout=300)
     result.assert_outcomes(passed=1, errors=1)
     result.stdout.fnmatch_lines(["*the `valve` fixture needs a marker saying which valve*"])
-    import json
-
     after = json.loads((pytester.path / "env_after.json").read_text())
-    keys = ("ROS_DOMAIN_ID", "ROS_LOCALHOST_ONLY", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS")
-    assert after == {k: os.environ.get(k) for k in keys}  # restored to what the run started with
+    assert after == {k: os.environ.get(k) for k in ROS_KEYS}  # restored to what the run started with
     assert after["ROS_DOMAIN_ID"] != "77"
     result = pytester.runpytest_subprocess("-p", "valve_emulators.testing", "--ros-domain-id", "300", "-k",
                                            "domain", timeout=300)

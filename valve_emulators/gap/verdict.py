@@ -409,15 +409,15 @@ def _decide(all_data: GapSummary, fits: Sequence[Fit], *, shipped_heldout: GapSu
         keys = _keys(top_a)
         taken = [k for k in keys if _absorbed_by_calibration(k, on_cal)]
         rest_keys = [k for k in keys if k not in taken]
-        alts = [f for f in on_cal + joint if taken and _keys(f) == rest_keys and f.score > 0
+        alts = [f for f in on_cal + joint if _keys(f) == rest_keys and f.score > 0
                 and f.heldout_reduction >= MIN_REDUCTION and not f.at_neutral and f.score_shipped is not None]
-        if alts:
+        if taken and alts:
             alt = max(alts, key=lambda f: f.score_shipped)
             if alt.fitted_on == "calibrated":
                 kind, top_b = "both", alt
             else:
                 kind, top_c = "joint", alt
-            absorbed = [k[0] if k[1] is None else f"{k[0]}[{k[1]}]" for k in taken]
+            absorbed = [e.label for e, k in zip(top_a.candidate.effects, keys) if k in taken]
     if kind == "parameters":
         rest = ("no effect explains what it leaves" if top_b is None else
                 f"{top_b.label} on top of it scores lower ({top_b.score_shipped:.1f})")
